@@ -1,0 +1,71 @@
+# roadfriction configuration. Every value below is the default (the thesis's test car and
+# estimator, Uchanski 2001); delete a line to keep its default. Units are in the key names.
+# Check a file with:  roadfriction check-config config.yaml
+schema_version: 1
+
+estimator:
+  vehicle:                       # appendix A, tables A.1-A.2
+    mass_kg: 2000.0
+    cg_to_front_axle_m: 1.36
+    cg_to_rear_axle_m: 1.62
+    cg_height_m: 0.49
+    pitch_inertia_kgm2: 2549.0
+    rolling_resistance_n: 172.0
+    drag_coefficient_kg_per_m: 0.53
+    static_load_n: {fl: 5297.0, fr: 5396.0, rl: 4416.0, rr: 4513.0}
+    effective_radius_m: {fl: 0.321, fr: 0.321, rl: 0.321, rr: 0.321}
+
+  sampling:
+    period_s: 0.01               # nominal wheel-speed sample period
+    max_gap_s: 0.05              # a longer step (or a timestamp going back) restarts the filters
+
+  differentiator:                # Optimal FIR Derivative of velocity, section 4.5 / 4.7
+    length: 40                   # taps
+    second_difference_bound_mps: 0.0002   # Δ2 on |v[n+1] - 2 v[n] + v[n-1]|, m/s
+    noise_variance_m2ps2: 0.04   # σ² of the velocity samples, (m/s)²
+    delay_samples: 1             # d: the estimate refers to n - d + 1/2
+
+  velocity:
+    reference_wheels: [rl, rr]   # free-rolling wheels giving ground speed; [] = separate input
+
+  braking:
+    braked_wheels: [fl]          # the thesis brakes the front-left wheel only
+    brake_share: {fl: 1.0}       # share of the total braking force per braked wheel
+
+  normal_force:
+    model: quasi_static          # or: pitch (spring-damper model of appendix B)
+    suspension_stiffness_n_per_m: 30000.0
+    suspension_damping_ns_per_m: 3000.0
+
+  slip:
+    min_speed_mps: 3.0           # below this slip is not computed
+
+  rls:                           # s = µ/k + δ, section 2.2.3
+    forgetting_factor: 1.0
+    initial_covariance: 10000.0
+    min_points: 10
+    min_mu_span: 0.1
+
+  maneuver:
+    start_mu: 0.05
+    end_mu: 0.03
+    end_hold_s: 0.2
+    max_duration_s: 20.0
+    mu_cut: 0.4                  # k is read at this friction demand (k_0.4)
+    max_slip: 0.15               # beyond: wheel unstable, not fitted
+    max_slip_rate_per_s: 2.0
+
+  classifier:                    # sections 5.5.2-5.5.3
+    k_star_factory: 30.0         # dry-road reference slope before self-calibration
+    high_ratio: 0.94             # k_µcut / k* above this: HIGH
+    low_ratio: null              # optional LOW level, e.g. 0.75
+    high_bound_mu: 0.71          # µmax a HIGH verdict promises
+    max_age_s: 600.0             # an estimate older than this is NOT_AVAILABLE
+
+  calibration:
+    mu_cal: 0.6                  # demand that proves a high-friction road
+    buffer_maneuvers: 10
+
+files:
+  state_file: /var/lib/roadfriction/calibration.json
+  tap_cache_dir: /var/cache/roadfriction

@@ -1,0 +1,116 @@
+"""``roadfriction estimate SAMPLES.csv``: run the estimator over recorded wheel-speed samples.
+
+Prints one line (or JSON object) per braking maneuver that produced a wheel estimate, then the
+final verdict. The same start-up path as the daemon: cached taps, persisted calibration (only
+read, unless ``--save-state``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from service.core.classifier import WheelEstimate
+from service.core.estimator import Verdict
+from service.errors import InputDataError
+from service.io.config_file import load_config
+from service.io.sample_csv import BadLine, open_samples, read_samples
+from service.io.state_file import write_state
+from service.startup import build_estimator
+
+
+def add_subparser(sub: Any) -> None:
+    """Register the command."""
+    p = sub.add_parser(
+        "estimate",
+        help="run the estimator over a CSV of wheel-speed samples",
+        description="Columns: t_s, fl_mps, fr_mps, rl_mps, rr_mps[, velocity_mps] "
+        "(circumferential wheel speeds r*omega in m/s).",
+    )
+    p.add_argument("samples", type=Path, metavar="SAMPLES.csv")
+    p.add_argument("--config", "-c", type=Path, default=Path("config.yaml"), metavar="CFG")
+    p.add_argument("--state", type=Path, metavar="FILE", help="calibration state file to use")
+    p.add_argument(
+        "--factory", action="store_true", help="ignore persisted calibration (factory k*)"
+    )
+    p.add_argument("--save-state", action="store_true", help="write calibration back at the end")
+    p.add_argument("--json", action="store_true", help="JSON lines instead of text")
+    p.set_defaults(func=run)
+
+
+def _estimate_dict(e: WheelEstimate) -> dict[str, Any]:
+    return {
+        "wheel": e.wheel,
+        "class": e.friction_class.name,
+        "basis": e.basis,
+        "k": e.k,
+        "k_star": e.k_star,
+        "ratio": e.ratio,
+        "demand": e.demand,
+        "n_points": e.n_points,
+        "t_start": e.t_start,
+        "t_end": e.t_end,
+    }
+
+
+def _verdict_dict(v: Verdict) -> dict[str, Any]:
+    return {
+        "t": v.t_s,
+        "class": v.friction_class.name,
+        "k": v.estimate.k if v.estimate else None,
+        "k_star": v.k_star,
+        "k_star_source": v.k_star_source,
+        "demand": v.demand,
+        "mu_lower_bound": v.mu_lower_bound,
+        "age_s": v.age_s,
+        "calibration_fill": v.calibration_fill,
+    }
+
+
+def _fmt(x: float | None, spec: str = ".2f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Stream the samples through the estimator."""
+    config = load_config(args.config)
+    start = build_estimator(
+        config, args.config, state_path=args.state, use_state=not args.factory
+    )
+    est = start.estimator
+    bad: list[BadLine] = []
+    n = 0
+    with open_samples(args.samples) as fh:
+        try:
+            for row in read_samples(fh, str(args.samples), bad):
+                n += 1
+                events = est.update(row.t_s, row.wheels, row.velocity_mps)
+                for e in events or ():
+                    if args.json:
+                        print(json.dumps({"event": "maneuver", **_estimate_dict(e)}))
+                    else:
+                        print(
+                            f"t={e.t_start:9.3f}-{e.t_end:9.3f}s wheel={e.wheel} "
+                            f"{e.friction_class.name:<8} k={_fmt(e.k)} k*={e.k_star:.2f} "
+                            f"ratio={_fmt(e.ratio, '.3f')} demand={e.demand:.3f} ({e.basis})"
+                        )
+        except UnicodeDecodeError as exc:
+            raise InputDataError(f"{args.samples}: not UTF-8 text ({exc.reason})") from None
+    for b in bad:
+        print(f"roadfriction: {args.samples}:{b.line}: skipped: {b.reason}", file=sys.stderr)
+    verdict = est.verdict()
+    if args.json:
+        print(json.dumps({"event": "verdict", "samples": n, "skipped": len(bad),
+                          **_verdict_dict(verdict)}))
+    else:
+        print(
+            f"verdict: {verdict.friction_class.name} k*={verdict.k_star:.2f} "
+            f"({verdict.k_star_source}) samples={n} skipped={len(bad)} "
+            f"filter restarts={sum(est.resets.values())}"
+        )
+    if args.save_state and start.state_path is not None:
+        write_state(start.state_path, est.calibration_payload())
+    return 0

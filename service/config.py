@@ -1,0 +1,245 @@
+"""Validated configuration models (pydantic v2).
+
+Every parameter of the estimator lives here with the thesis's value as its default (Uchanski 2001,
+appendix A for the vehicle, chapter 5 for the estimator). Field names carry their units
+(``mass_kg``, ``period_s``); unknown keys are rejected so that a typo never silently falls back
+to a default. Loading a file is an adapter's job: see :mod:`service.io.config_file`.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Wheel = Literal["fl", "fr", "rl", "rr"]
+WHEELS: tuple[Wheel, ...] = ("fl", "fr", "rl", "rr")
+"""Wheel order used everywhere a four-tuple of per-wheel values appears."""
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Fraction = Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class PerWheel(_Model):
+    """One value per wheel (front-left, front-right, rear-left, rear-right)."""
+
+    fl: PositiveFloat
+    fr: PositiveFloat
+    rl: PositiveFloat
+    rr: PositiveFloat
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        """Values in :data:`WHEELS` order."""
+        return (self.fl, self.fr, self.rl, self.rr)
+
+
+class VehicleConfig(_Model):
+    """Vehicle parameters; defaults are the thesis's test car (table A.1, A.2)."""
+
+    mass_kg: Annotated[float, Field(gt=100, lt=60000, allow_inf_nan=False)] = 2000.0
+    cg_to_front_axle_m: Annotated[float, Field(gt=0.1, lt=10, allow_inf_nan=False)] = 1.36
+    cg_to_rear_axle_m: Annotated[float, Field(gt=0.1, lt=10, allow_inf_nan=False)] = 1.62
+    cg_height_m: Annotated[float, Field(gt=0.05, lt=5, allow_inf_nan=False)] = 0.49
+    pitch_inertia_kgm2: PositiveFloat = 2549.0
+    rolling_resistance_n: NonNegativeFloat = 172.0
+    drag_coefficient_kg_per_m: NonNegativeFloat = 0.53
+    static_load_n: PerWheel = PerWheel(fl=5297.0, fr=5396.0, rl=4416.0, rr=4513.0)
+    effective_radius_m: PerWheel = PerWheel(fl=0.321, fr=0.321, rl=0.321, rr=0.321)
+
+    @property
+    def wheelbase_m(self) -> float:
+        """Distance between the axles, m."""
+        return self.cg_to_front_axle_m + self.cg_to_rear_axle_m
+
+    @model_validator(mode="after")
+    def _radius_in_range(self) -> VehicleConfig:
+        for wheel, r in zip(WHEELS, self.effective_radius_m.as_tuple(), strict=True):
+            if not 0.1 <= r <= 1.0:
+                raise ValueError(f"effective_radius_m.{wheel} = {r} m is outside [0.1, 1.0] m")
+        return self
+
+
+class SamplingConfig(_Model):
+    """Nominal sample period of the wheel-speed stream and the limits of acceptable timing."""
+
+    period_s: Annotated[float, Field(ge=0.001, le=0.1, allow_inf_nan=False)] = 0.01
+    max_gap_s: Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)] = 0.05
+    """A step longer than this (or a timestamp that does not increase) restarts every filter."""
+
+    @model_validator(mode="after")
+    def _gap_exceeds_period(self) -> SamplingConfig:
+        if self.max_gap_s < 1.5 * self.period_s:
+            raise ValueError("max_gap_s must be at least 1.5 x period_s")
+        return self
+
+
+class DifferentiatorConfig(_Model):
+    """Optimal FIR Derivative of velocity (thesis section 4.5).
+
+    ``second_difference_bound_mps`` and ``noise_variance_m2ps2`` are in the units of the sampled
+    velocity signal (m/s and (m/s)²); defaults are the road-force design of section 4.7.
+    """
+
+    length: Annotated[int, Field(ge=3, le=400)] = 40
+    second_difference_bound_mps: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 2e-4
+    noise_variance_m2ps2: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 0.04
+    delay_samples: Annotated[int, Field(ge=1)] = 1
+
+    @model_validator(mode="after")
+    def _delay_fits(self) -> DifferentiatorConfig:
+        if self.delay_samples > self.length - 1:
+            raise ValueError("delay_samples must be at most length - 1")
+        return self
+
+
+class VelocityConfig(_Model):
+    """Where the vehicle's ground speed comes from.
+
+    ``reference_wheels``: the mean of these wheels' circumferential speeds (the thesis's setup:
+    rear wheels roll freely while only the front-left wheel brakes). Empty: a separate velocity
+    input (radar, GNSS or the vehicle's speed observer) is used.
+    """
+
+    reference_wheels: list[Wheel] = ["rl", "rr"]
+
+
+class BrakingConfig(_Model):
+    """Which wheels brake and how the total braking force is shared among them."""
+
+    braked_wheels: list[Wheel] = ["fl"]
+    brake_share: dict[Wheel, Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]] = {
+        "fl": 1.0
+    }
+
+    @model_validator(mode="after")
+    def _shares_consistent(self) -> BrakingConfig:
+        if not self.braked_wheels:
+            raise ValueError("braked_wheels must name at least one wheel")
+        if len(set(self.braked_wheels)) != len(self.braked_wheels):
+            raise ValueError("braked_wheels lists a wheel twice")
+        if set(self.brake_share) != set(self.braked_wheels):
+            raise ValueError("brake_share must have exactly one entry per braked wheel")
+        total = sum(self.brake_share.values())
+        if abs(total - 1.0) > 1e-6:
+            raise ValueError(f"brake_share values must add up to 1 (they add up to {total:g})")
+        return self
+
+
+class NormalForceConfig(_Model):
+    """Normal-force model: quasi-static load transfer, or the pitch model of appendix B."""
+
+    model: Literal["quasi_static", "pitch"] = "quasi_static"
+    suspension_stiffness_n_per_m: PositiveFloat = 30000.0
+    """Per-wheel spring rate c of eq. 5.1 (not given in the thesis; a mid-size car's value)."""
+    suspension_damping_ns_per_m: PositiveFloat = 3000.0
+    """Per-wheel damper rate d of eq. 5.1 (not given in the thesis; a mid-size car's value)."""
+
+
+class SlipConfig(_Model):
+    """Slip computation (eq. 2.2): below ``min_speed_mps`` slip is undefined and not used."""
+
+    min_speed_mps: Annotated[float, Field(gt=0.1, le=30, allow_inf_nan=False)] = 3.0
+
+
+class RLSConfig(_Model):
+    """Recursive least squares for s = θ1·µ + θ2 (k = 1/θ1, δ = θ2), section 2.2.3."""
+
+    forgetting_factor: Annotated[float, Field(gt=0.9, le=1.0, allow_inf_nan=False)] = 1.0
+    initial_covariance: Annotated[float, Field(ge=1, le=1e9, allow_inf_nan=False)] = 1e4
+    min_points: Annotated[int, Field(ge=3)] = 10
+    min_mu_span: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.1
+    """The fitted points' µ must span at least this much before k is trusted."""
+
+
+class ManeuverConfig(_Model):
+    """Braking-maneuver segmentation and the friction demand at which k is read."""
+
+    start_mu: Annotated[float, Field(gt=0, lt=0.5, allow_inf_nan=False)] = 0.05
+    end_mu: Annotated[float, Field(gt=0, lt=0.5, allow_inf_nan=False)] = 0.03
+    end_hold_s: Annotated[float, Field(ge=0, le=5, allow_inf_nan=False)] = 0.2
+    max_duration_s: Annotated[float, Field(gt=0.5, le=120, allow_inf_nan=False)] = 20.0
+    mu_cut: Annotated[float, Field(gt=0.05, lt=1.5, allow_inf_nan=False)] = 0.4
+    max_slip: Annotated[float, Field(gt=0.01, lt=1, allow_inf_nan=False)] = 0.15
+    """|slip| beyond this marks the wheel unstable (locking): later points are not fitted."""
+    max_slip_rate_per_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 2.0
+    """|d slip/dt| beyond this marks the wheel unstable (a wheel running away into lock)."""
+
+    @model_validator(mode="after")
+    def _hysteresis(self) -> ManeuverConfig:
+        if self.end_mu > self.start_mu:
+            raise ValueError("end_mu must not exceed start_mu")
+        if self.mu_cut <= self.start_mu:
+            raise ValueError("mu_cut must exceed start_mu")
+        return self
+
+
+class ClassifierConfig(_Model):
+    """Relative-threshold classification (sections 5.5.2-5.5.3)."""
+
+    k_star_factory: Annotated[float, Field(gt=1, lt=1000, allow_inf_nan=False)] = 30.0
+    high_ratio: Fraction = 0.94
+    low_ratio: Fraction | None = None
+    """Optional LOW level: k_µcut / k* below this is LOW instead of REDUCED."""
+    high_bound_mu: Annotated[float, Field(gt=0.1, lt=2, allow_inf_nan=False)] = 0.71
+    """µmax that a HIGH verdict promises; a stable demand beyond it proves HIGH on its own."""
+    max_age_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 600.0
+
+    @model_validator(mode="after")
+    def _ratios_ordered(self) -> ClassifierConfig:
+        if self.low_ratio is not None and self.low_ratio >= self.high_ratio:
+            raise ValueError("low_ratio must be below high_ratio")
+        return self
+
+
+class CalibrationConfig(_Model):
+    """Self-calibration of k* from maneuvers that prove a high-friction road (section 5.5.3)."""
+
+    mu_cal: Annotated[float, Field(gt=0.1, lt=2, allow_inf_nan=False)] = 0.6
+    buffer_maneuvers: Annotated[int, Field(ge=1, le=1000)] = 10
+
+
+class FilesConfig(_Model):
+    """Where the adapters keep state. Relative paths are relative to the config file."""
+
+    state_file: str = "/var/lib/roadfriction/calibration.json"
+    tap_cache_dir: str = "/var/cache/roadfriction"
+
+
+class EstimatorConfig(_Model):
+    """Everything the pure estimator core needs."""
+
+    vehicle: VehicleConfig = VehicleConfig()
+    sampling: SamplingConfig = SamplingConfig()
+    differentiator: DifferentiatorConfig = DifferentiatorConfig()
+    velocity: VelocityConfig = VelocityConfig()
+    braking: BrakingConfig = BrakingConfig()
+    normal_force: NormalForceConfig = NormalForceConfig()
+    slip: SlipConfig = SlipConfig()
+    rls: RLSConfig = RLSConfig()
+    maneuver: ManeuverConfig = ManeuverConfig()
+    classifier: ClassifierConfig = ClassifierConfig()
+    calibration: CalibrationConfig = CalibrationConfig()
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> EstimatorConfig:
+        overlap = set(self.velocity.reference_wheels) & set(self.braking.braked_wheels)
+        if overlap:
+            raise ValueError(
+                f"wheels {sorted(overlap)} cannot be both braked and velocity reference wheels"
+            )
+        if self.calibration.mu_cal < self.maneuver.mu_cut:
+            raise ValueError("calibration.mu_cal must be at least maneuver.mu_cut")
+        return self
+
+
+class Config(_Model):
+    """The whole ``config.yaml``."""
+
+    schema_version: Literal[1] = 1
+    estimator: EstimatorConfig = EstimatorConfig()
+    files: FilesConfig = FilesConfig()

@@ -1,0 +1,1 @@
+"""The pure estimator core: no I/O, no clock; time comes from sample timestamps."""

@@ -1,0 +1,307 @@
+"""The per-sample estimator pipeline: one call per wheel-speed sample, pure and deterministic.
+
+Path of one sample (thesis chapter 5, figure 5.1)::
+
+    wheel speeds rω (m/s) ──► velocity v (mean of reference wheels, or a separate input)
+    v ──► Optimal FIR Derivative ──► a at n − d + ½  ──► total road force F (eq. 5.2)
+    F ──► brake shares ──► Fᵢ;   F ──► load transfer ──► Nᵢ (eq. 5.1 / B.5);   µᵢ = Fᵢ / Nᵢ
+    rωᵢ, v delayed to n − d + ½ ──► slip sᵢ (eq. 2.2)
+    (µᵢ, sᵢ) ──► maneuver tracker (RLS fit, k at µcut) ──► classifier vs k* ──► verdict
+
+Every quantity that meets in one (µ, s) point refers to the same instant n − d + ½: the OFD
+estimate refers to it by construction, slip and velocity are the mean of samples n − d and
+n − d + 1. Timestamps only come from the samples; a step that is not positive or longer than
+``sampling.max_gap_s`` restarts the filters instead of producing a derivative spike.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from service.config import WHEELS, EstimatorConfig, Wheel
+from service.core.calibration import CalibrationBuffer, ReferenceSlope
+from service.core.classifier import FrictionClass, WheelEstimate, classify_maneuver, most_cautious
+from service.core.fir import StreamingFIR
+from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker
+from service.core.normal_force import make_load_transfer
+from service.core.road_force import brake_shares
+
+@dataclass(frozen=True)
+class Verdict:
+    """The vehicle's friction verdict at time ``t_s`` (the newest sample's timestamp).
+
+    Attributes:
+        friction_class: most cautious fresh wheel class; NOT_AVAILABLE when none is fresh.
+        estimate: the wheel estimate the class comes from (``None`` when NOT_AVAILABLE).
+        k_star: the reference slope in force for that estimate's wheel (or the first braked
+            wheel), µ per unit slip.
+        demand: friction demand (|µ|, ≥ 0) of the most recent maneuver of any braked wheel.
+        mu_lower_bound: highest stable demand within ``max_age_s`` (a proven lower bound on
+            µmax; 0 when none), the smallest over the braked wheels.
+        age_s: time since the estimate's maneuver ended (``None`` when NOT_AVAILABLE).
+        calibration_fill: fill of the fullest calibration buffer, 0-1.
+        inputs_ok: the newest sample was usable and the filters are warmed up.
+    """
+
+    t_s: float
+    friction_class: FrictionClass
+    estimate: WheelEstimate | None
+    k_star: float
+    k_star_source: str
+    demand: float
+    mu_lower_bound: float
+    age_s: float | None
+    calibration_fill: float
+    inputs_ok: bool
+
+
+@dataclass
+class WheelChannel:
+    """Per braked wheel: tracker, calibration and the latest results."""
+
+    wheel: Wheel
+    index: int
+    share: float
+    tracker: ManeuverTracker
+    calibration: CalibrationBuffer
+    delay: deque[float]
+    last_estimate: WheelEstimate | None = None
+    last_result: ManeuverResult | None = None
+    demand_history: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=64))
+
+
+class FrictionEstimator:
+    """Consumes wheel-speed samples; produces maneuver results and verdicts.
+
+    Args:
+        config: the estimator configuration.
+        taps: the velocity differentiator's taps (per-sample units), designed for
+            ``config.differentiator`` (see :func:`service.core.ofd.design_ofd`; adapters load
+            them from the tap cache so that no design runs at start-up).
+    """
+
+    def __init__(self, config: EstimatorConfig, taps: Sequence[float]) -> None:
+        dcfg = config.differentiator
+        if len(taps) != dcfg.length:
+            raise ValueError(f"expected {dcfg.length} taps, got {len(taps)}")
+        self.config = config
+        self._period = config.sampling.period_s
+        self._max_gap = config.sampling.max_gap_s
+        self._delay = dcfg.delay_samples
+        self._lag_s = (dcfg.delay_samples - 0.5) * self._period
+        self._ofd = StreamingFIR(taps)
+        self._inv_period = 1.0 / self._period
+        vehicle = config.vehicle
+        self._mass = vehicle.mass_kg
+        self._drag = vehicle.drag_coefficient_kg_per_m
+        self._rolling = vehicle.rolling_resistance_n
+        self._load = make_load_transfer(vehicle, config.normal_force)
+        self._min_speed = config.slip.min_speed_mps
+        self._ref_idx = tuple(WHEELS.index(w) for w in config.velocity.reference_wheels)
+        self._ref_scale = 1.0 / len(self._ref_idx) if self._ref_idx else 0.0
+        self._v_delay: deque[float] = deque(maxlen=self._delay + 1)
+        shares = brake_shares(config.braking)
+        self.channels: list[WheelChannel] = []
+        for wheel in config.braking.braked_wheels:
+            idx = WHEELS.index(wheel)
+            self.channels.append(
+                WheelChannel(
+                    wheel=wheel,
+                    index=idx,
+                    share=shares[idx],
+                    tracker=ManeuverTracker(wheel, config.maneuver, config.rls),
+                    calibration=CalibrationBuffer(
+                        config.calibration.buffer_maneuvers,
+                        config.classifier.k_star_factory,
+                        config.rls.min_points,
+                        config.rls.min_mu_span,
+                    ),
+                    delay=deque(maxlen=self._delay + 1),
+                )
+            )
+        self._t_prev: float | None = None
+        self._t_last: float | None = None
+        self._ok = False
+        self.resets: dict[str, int] = {}
+        """Count of filter restarts by reason (``start``, ``gap``, ``backwards``, ...)."""
+        self.samples = 0
+
+    # -- per-sample path ---------------------------------------------------------------------
+
+    def _restart(self, reason: str) -> None:
+        self.resets[reason] = self.resets.get(reason, 0) + 1
+        self._ofd.reset()
+        self._load.reset()
+        self._v_delay.clear()
+        for ch in self.channels:
+            ch.delay.clear()
+            ch.tracker.abort()
+        self._ok = False
+
+    def update(
+        self, t_s: float, wheel_speeds_mps: Sequence[float], velocity_mps: float | None = None
+    ) -> list[WheelEstimate] | None:
+        """Process one sample.
+
+        Args:
+            t_s: the sample's timestamp, s (any monotonic origin).
+            wheel_speeds_mps: circumferential speeds rω of fl, fr, rl, rr, m/s (≥ 0).
+            velocity_mps: ground speed, m/s, when no reference wheels are configured.
+
+        Returns:
+            The wheel estimates formed by maneuvers that ended with this sample, or ``None``.
+        """
+        self.samples += 1
+        t_prev = self._t_prev
+        if t_prev is None:
+            self._restart("start")
+        else:
+            dt = t_s - t_prev
+            if not dt > 0.0:  # also catches NaN
+                if dt == 0.0:
+                    self.resets["duplicate"] = self.resets.get("duplicate", 0) + 1
+                    return None
+                self._restart("backwards" if dt < 0.0 else "bad_timestamp")
+            elif dt > self._max_gap:
+                self._restart("gap")
+        if not math.isfinite(t_s):
+            self._t_prev = None
+            self._ok = False
+            return None
+        self._t_prev = t_s
+        self._t_last = t_s
+
+        if self._ref_idx:
+            v = 0.0
+            for i in self._ref_idx:
+                v += wheel_speeds_mps[i]
+            v *= self._ref_scale
+        elif velocity_mps is None:
+            self._restart("missing_velocity")
+            return None
+        else:
+            v = velocity_mps
+        if not (v >= 0.0 and v < 150.0):  # rejects NaN as well
+            self._restart("bad_velocity")
+            return None
+
+        self._v_delay.append(v)
+        for ch in self.channels:
+            w = wheel_speeds_mps[ch.index]
+            if not (w >= 0.0 and w < 150.0):
+                self._restart("bad_wheel_speed")
+                return None
+            ch.delay.append(w)
+
+        dv = self._ofd.push(v)
+        if dv is None:
+            self._ok = False
+            return None
+        self._ok = True
+        # Velocity and wheel speeds at n − d + ½: mean of samples n − d and n − d + 1.
+        vd = 0.5 * (self._v_delay[0] + self._v_delay[1])
+        accel = dv * self._inv_period
+        force = self._mass * accel + self._drag * vd * vd + self._rolling  # eq. 5.2
+        loads = self._load.update(force, self._period)
+        t_point = t_s - self._lag_s
+        events: list[WheelEstimate] | None = None
+        for ch in self.channels:
+            wd = 0.5 * (ch.delay[0] + ch.delay[1])
+            denom = wd if wd > vd else vd
+            if denom < self._min_speed:
+                result = ch.tracker.end(EndReason.LOW_SPEED)
+            else:
+                mu = ch.share * force / loads[ch.index]
+                result = ch.tracker.update(t_point, mu, (wd - vd) / denom)  # slip, eq. 2.2
+            if result is not None:
+                est = self._finish(ch, result)
+                if est is not None:
+                    if events is None:
+                        events = []
+                    events.append(est)
+        return events
+
+    def _finish(self, ch: WheelChannel, result: ManeuverResult) -> WheelEstimate | None:
+        """Classify a finished maneuver against the k* in force, then let it calibrate k*."""
+        ch.last_result = result
+        cfg = self.config
+        if result.demand > 0.0 and not result.unstable:
+            ch.demand_history.append((result.t_end, result.demand))
+        estimate = classify_maneuver(result, ch.calibration.reference.k_star, cfg.classifier)
+        if estimate is not None:
+            ch.last_estimate = estimate
+        if (
+            result.demand >= cfg.calibration.mu_cal
+            and not result.unstable
+            and result.k_cut is not None
+            and result.cut_points
+        ):
+            ch.calibration.add(result.cut_points)
+        return estimate
+
+    # -- queries -----------------------------------------------------------------------------
+
+    def verdict(self, t_s: float | None = None) -> Verdict:
+        """The vehicle verdict at ``t_s`` (default: the newest sample's timestamp)."""
+        now = t_s if t_s is not None else (self._t_last if self._t_last is not None else 0.0)
+        max_age = self.config.classifier.max_age_s
+        fresh = [
+            ch.last_estimate
+            for ch in self.channels
+            if ch.last_estimate is not None and 0.0 <= now - ch.last_estimate.t_end <= max_age
+        ]
+        best = most_cautious(fresh)
+        ref_ch = self.channels[0]
+        if best is not None:
+            ref_ch = next(ch for ch in self.channels if ch.wheel == best.wheel)
+        reference: ReferenceSlope = ref_ch.calibration.reference
+        last_results = [ch.last_result for ch in self.channels if ch.last_result is not None]
+        demand = max(last_results, key=lambda r: r.t_end).demand if last_results else 0.0
+        bounds = []
+        for ch in self.channels:
+            recent = [d for t, d in ch.demand_history if 0.0 <= now - t <= max_age]
+            bounds.append(max(recent) if recent else 0.0)
+        return Verdict(
+            t_s=now,
+            friction_class=best.friction_class if best is not None else FrictionClass.NOT_AVAILABLE,
+            estimate=best,
+            k_star=reference.k_star,
+            k_star_source=reference.source,
+            demand=demand,
+            mu_lower_bound=min(bounds) if bounds else 0.0,
+            age_s=(now - best.t_end) if best is not None else None,
+            calibration_fill=max(ch.calibration.fill for ch in self.channels),
+            inputs_ok=self._ok,
+        )
+
+    def live(self) -> dict[Wheel, tuple[float | None, float]]:
+        """Per braked wheel: the running fit's k (or ``None``) and the demand so far."""
+        return {
+            ch.wheel: (ch.tracker.live_estimate().k, ch.tracker.demand) for ch in self.channels
+        }
+
+    # -- calibration state -------------------------------------------------------------------
+
+    def calibration_payload(self) -> dict[str, Any]:
+        """Calibration state of every braked wheel, for :func:`service.io.state_file`."""
+        return {ch.wheel: ch.calibration.to_json_dict() for ch in self.channels}
+
+    def restore_calibration(self, payload: dict[str, Any]) -> list[str]:
+        """Restore from :meth:`calibration_payload` output; returns one warning per wheel whose
+        part was missing or malformed (that wheel keeps its factory k*)."""
+        warnings = []
+        for ch in self.channels:
+            part = payload.get(ch.wheel)
+            if part is None:
+                warnings.append(f"no calibration stored for wheel {ch.wheel}")
+                continue
+            try:
+                ch.calibration.load_json_dict(part)
+            except (KeyError, TypeError, ValueError) as exc:
+                warnings.append(f"calibration of wheel {ch.wheel} is malformed ({exc})")
+        return warnings
+

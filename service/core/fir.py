@@ -1,0 +1,59 @@
+"""Streaming application of a precomputed FIR filter, O(m) per sample."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+class StreamingFIR:
+    """Applies taps ``w`` to the newest ``m`` samples: yₙ = Σᵢ wᵢ·xₙ₋ᵢ.
+
+    The ring buffer is stored twice in a row (positions i and i + m), so the newest m samples
+    are always one contiguous slice and each output is a single dot product of m terms.
+    """
+
+    __slots__ = ("_buf", "_count", "_head", "_len", "_taps_rev")
+
+    def __init__(self, taps: Sequence[float]) -> None:
+        if len(taps) < 1:
+            raise ValueError("an FIR filter needs at least one tap")
+        self._len = len(taps)
+        # Reversed taps line up with the buffer, which is stored oldest-first.
+        self._taps_rev = np.asarray(taps, dtype=np.float64)[::-1].copy()
+        self._buf = np.zeros(2 * self._len)
+        self._head = 0
+        self._count = 0
+
+    @property
+    def length(self) -> int:
+        """Number of taps m."""
+        return self._len
+
+    @property
+    def ready(self) -> bool:
+        """True once m samples have arrived since the last reset."""
+        return self._count >= self._len
+
+    def reset(self) -> None:
+        """Forget all samples (after a gap or a timestamp jump)."""
+        self._count = 0
+        self._head = 0
+
+    def push(self, x: float) -> float | None:
+        """Add sample xₙ; return yₙ, or ``None`` until the window is full."""
+        head = self._head
+        buf = self._buf
+        buf[head] = x
+        buf[head + self._len] = x
+        head += 1
+        if head == self._len:
+            head = 0
+        self._head = head
+        if self._count < self._len:
+            self._count += 1
+            if self._count < self._len:
+                return None
+        # Oldest sample is at `head`; the slice [head, head+m) is oldest → newest.
+        return float(self._taps_rev @ buf[head : head + self._len])

@@ -1,0 +1,164 @@
+"""Braking-maneuver segmentation and the slip slope at friction demand µcut (section 2.2.3).
+
+One :class:`ManeuverTracker` per braked wheel receives that wheel's time-aligned (µ, s) points.
+A maneuver starts when µ falls below −``start_mu`` and ends once µ has stayed above −``end_mu``
+for ``end_hold_s`` (or after ``max_duration_s``, or when speed becomes too low for slip). Its
+points up to and including the first with |µ| ≥ µcut feed a fresh RLS fit; the fit at that
+moment is k_µcut. The friction demand is the largest |µ| reached while the wheel was stable.
+The wheel is unstable (locking, ABS-like cycling) once |s| exceeds ``max_slip`` or slip runs
+away faster than ``max_slip_rate_per_s``; nothing after that enters the fit or the demand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+from service.config import ManeuverConfig, RLSConfig, Wheel
+from service.core.rls import RLSSlipSlope, SlopeEstimate
+
+
+class EndReason(str, Enum):
+    """Why a maneuver ended."""
+
+    RELEASED = "released"
+    TIMEOUT = "timeout"
+    LOW_SPEED = "low_speed"
+
+
+@dataclass(frozen=True)
+class ManeuverResult:
+    """One finished braking maneuver of one wheel.
+
+    Attributes:
+        demand: largest |µ| reached while the wheel was stable (≥ 0).
+        k_cut: the fit at the first point with |µ| ≥ µcut, or ``None`` if µcut was not reached
+            while stable.
+        cut_points: the (µ, s) points of that fit (µ and s negative), for self-calibration.
+        unstable: the wheel left its stable range (lock or ABS-like cycling) during the maneuver.
+        t_start, t_end: timestamps of its first and last point, s.
+    """
+
+    wheel: Wheel
+    t_start: float
+    t_end: float
+    demand: float
+    k_cut: SlopeEstimate | None
+    cut_points: tuple[tuple[float, float], ...]
+    unstable: bool
+    n_points: int
+    end_reason: EndReason
+
+
+class ManeuverTracker:
+    """Segments one wheel's (t, µ, s) stream into braking maneuvers."""
+
+    __slots__ = (
+        "_active", "_cut_reached", "_demand", "_k_cut", "_last_s", "_last_t", "_mcfg",
+        "_n", "_points", "_released_since", "_rls", "_t_start", "_unstable", "wheel",
+    )
+
+    def __init__(self, wheel: Wheel, maneuver: ManeuverConfig, rls: RLSConfig) -> None:
+        self.wheel = wheel
+        self._mcfg = maneuver
+        self._rls = RLSSlipSlope(
+            rls.forgetting_factor, rls.initial_covariance, rls.min_points, rls.min_mu_span
+        )
+        self._active = False
+        self._clear()
+
+    def _clear(self) -> None:
+        self._active = False
+        self._cut_reached = False
+        self._unstable = False
+        self._demand = 0.0
+        self._k_cut: SlopeEstimate | None = None
+        self._points: list[tuple[float, float]] = []
+        self._n = 0
+        self._t_start = 0.0
+        self._last_t = 0.0
+        self._last_s = 0.0
+        self._released_since: float | None = None
+
+    @property
+    def active(self) -> bool:
+        """A maneuver is in progress."""
+        return self._active
+
+    @property
+    def demand(self) -> float:
+        """Friction demand of the maneuver in progress so far (0 when idle)."""
+        return self._demand
+
+    def live_estimate(self) -> SlopeEstimate:
+        """The fit of the maneuver in progress (or of the last one), for display."""
+        return self._rls.estimate()
+
+    def abort(self) -> None:
+        """Drop the maneuver in progress (its inputs became unreliable)."""
+        self._clear()
+
+    def end(self, reason: EndReason) -> ManeuverResult | None:
+        """End the maneuver in progress, if any, and return it."""
+        if not self._active:
+            return None
+        result = ManeuverResult(
+            wheel=self.wheel,
+            t_start=self._t_start,
+            t_end=self._last_t,
+            demand=self._demand,
+            k_cut=self._k_cut,
+            cut_points=tuple(self._points) if self._cut_reached else (),
+            unstable=self._unstable,
+            n_points=self._n,
+            end_reason=reason,
+        )
+        self._clear()
+        return result
+
+    def update(self, t_s: float, mu: float, slip: float) -> ManeuverResult | None:
+        """Add one time-aligned point (µ and slip negative when braking).
+
+        Returns the finished maneuver when this point ends one, else ``None``.
+        """
+        cfg = self._mcfg
+        if not self._active:
+            if mu > -cfg.start_mu:
+                return None
+            self._clear()
+            self._active = True
+            self._t_start = t_s
+            self._last_t = t_s
+            self._last_s = slip
+            self._rls.reset()
+        elif mu > -cfg.end_mu:
+            if self._released_since is None:
+                self._released_since = t_s
+            if t_s - self._released_since >= cfg.end_hold_s:
+                return self.end(EndReason.RELEASED)
+            return None
+        else:
+            self._released_since = None
+
+        if not self._unstable:
+            dt = t_s - self._last_t
+            if slip < -cfg.max_slip or (
+                dt > 0.0 and (self._last_s - slip) > cfg.max_slip_rate_per_s * dt
+            ):
+                self._unstable = True
+        self._last_t = t_s
+        self._last_s = slip
+        self._n += 1
+        if not self._unstable:
+            demand = -mu
+            if demand > self._demand:
+                self._demand = demand
+            if not self._cut_reached:
+                self._rls.update(mu, slip)
+                self._points.append((mu, slip))
+                if demand >= cfg.mu_cut:
+                    self._cut_reached = True
+                    self._k_cut = self._rls.estimate()
+        if t_s - self._t_start > cfg.max_duration_s:
+            return self.end(EndReason.TIMEOUT)
+        return None

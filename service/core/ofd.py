@@ -1,0 +1,194 @@
+"""The Optimal FIR Derivative (Uchanski 2001, sections 4.4-4.5).
+
+A length-m FIR filter ``w`` estimates the derivative of a sampled signal ``f`` from noisy samples
+``x = f + noise`` as ``wᵀ[xₙ, xₙ₋₁, …, xₙ₋ₘ₊₁]`` (per sample; divide by the sample period for
+physical units). The estimate refers to the instant n − d + ½, between the samples that the
+"ideal" two-tap difference ``c`` (c[d−1] = 1, c[d] = −1) uses.
+
+Knowing only that ``|second difference of f| ≤ Δ2`` and that the noise is white with variance
+σ², the worst-case mean squared error of ``w`` is (problem 4.11)
+
+    J(w) = ‖T2ᵀ T1ᵀ (c − w)‖₁² + σ² ‖w‖₂²,
+
+subject to w being exact on constants and ramps (A(c − w) = 0). The OFD is the minimiser,
+found by convex optimisation (recipe of section 4.5, steps 4-6).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from service.errors import FilterDesignError
+
+FloatArray = npt.NDArray[np.float64]
+
+SOLVER = "CLARABEL"
+
+
+def ideal_difference(length: int, delay: int) -> FloatArray:
+    """The vector ``c`` of the recipe: c[delay−1] = 1, c[delay] = −1, zeros elsewhere."""
+    _check_length_delay(length, delay)
+    c = np.zeros(length)
+    c[delay - 1] = 1.0
+    c[delay] = -1.0
+    return c
+
+
+def lower_sum_matrix(length: int) -> FloatArray:
+    """``L``: L[i, j] = 1 for 1 ≤ j ≤ i, else 0 (row 0 and column 0 are zero)."""
+    lower = np.tril(np.ones((length, length)))
+    lower[0, :] = 0.0
+    lower[:, 0] = 0.0
+    return lower
+
+
+def bias_matrix(length: int, d2: float) -> FloatArray:
+    """``T2ᵀ T1ᵀ`` with T1 = −L and T2 = Δ2·L: maps the error taps c − w to the bias weights."""
+    lower = lower_sum_matrix(length)
+    t1 = -lower
+    t2 = d2 * lower
+    return np.asarray(t2.T @ t1.T, dtype=np.float64)
+
+
+def exactness_matrix(length: int) -> FloatArray:
+    """``A = [1ᵀ; (T1·1)ᵀ]``: A(c − w) = 0 makes w exact on constants and ramps."""
+    ones = np.ones(length)
+    return np.vstack([ones, -lower_sum_matrix(length) @ ones])
+
+
+def worst_case_mse(taps: npt.ArrayLike, d2: float, sigma2: float, delay: int = 1) -> float:
+    """J(w) of problem 4.11 for any taps ``w`` of the same convention (per-sample units²).
+
+    Only meaningful for filters that are exact on ramps (otherwise the true worst case is
+    unbounded); :func:`exactness_residual` tells how far a filter is from that.
+    """
+    w = np.asarray(taps, dtype=np.float64)
+    c = ideal_difference(w.size, delay)
+    bias = float(np.sum(np.abs(bias_matrix(w.size, d2) @ (c - w))))
+    return bias * bias + sigma2 * float(w @ w)
+
+
+def exactness_residual(taps: npt.ArrayLike, delay: int = 1) -> tuple[float, float]:
+    """(Σw, Σw·i + 1): both zero for a filter exact on constants and on unit ramps."""
+    w = np.asarray(taps, dtype=np.float64)
+    residual = exactness_matrix(w.size) @ (ideal_difference(w.size, delay) - w)
+    return float(residual[0]), float(residual[1])
+
+
+@dataclass(frozen=True)
+class OFDDesign:
+    """A designed filter with the inputs that determine it and its figures of merit."""
+
+    length: int
+    d2: float
+    sigma2: float
+    delay: int
+    taps: tuple[float, ...]
+    worst_case_mse: float
+    residual_sum: float
+    residual_ramp: float
+    solve_time_s: float
+    solver: str
+    solver_version: str
+
+    @property
+    def lag_samples(self) -> float:
+        """Instant the estimate refers to, in samples before the newest one (d − ½)."""
+        return self.delay - 0.5
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (``taps`` as a list)."""
+        out = asdict(self)
+        out["taps"] = list(self.taps)
+        return out
+
+    @classmethod
+    def from_json_dict(cls, data: dict[str, Any]) -> OFDDesign:
+        """Inverse of :meth:`to_json_dict`; raises ``KeyError``/``TypeError``/``ValueError``."""
+        fields = {**data, "taps": tuple(float(t) for t in data["taps"])}
+        design = cls(**fields)
+        if len(design.taps) != design.length or not all(np.isfinite(design.taps)):
+            raise ValueError("taps do not match the design's length or are not finite")
+        return design
+
+
+def solver_version() -> str:
+    """cvxpy and solver versions; part of every cache key, since they can change the taps."""
+    parts = []
+    for dist in ("cvxpy", SOLVER.lower()):
+        try:
+            parts.append(f"{dist}-{version(dist)}")
+        except PackageNotFoundError:
+            parts.append(f"{dist}-unknown")
+    return "+".join(parts)
+
+
+def design_ofd(length: int, d2: float, sigma2: float, delay: int = 1) -> OFDDesign:
+    """Design the Optimal FIR Derivative (recipe of section 4.5).
+
+    Args:
+        length: number of taps m (≥ 3).
+        d2: bound Δ2 on |second difference| of the sampled signal, signal units (≥ 0).
+        sigma2: noise variance σ² of the samples, signal units² (> 0).
+        delay: d ≥ 1; the estimate refers to sample n − d + ½. d = 1 is the thesis's choice;
+            a larger d trades lag for lower noise gain.
+
+    Raises:
+        FilterDesignError: for inputs outside the ranges above or a solver failure.
+    """
+    _check_length_delay(length, delay)
+    if not (np.isfinite(d2) and d2 >= 0):
+        raise FilterDesignError(f"d2 must be a finite number >= 0, got {d2!r}")
+    if not (np.isfinite(sigma2) and sigma2 > 0):
+        raise FilterDesignError(f"sigma2 must be a finite number > 0, got {sigma2!r}")
+
+    import cvxpy as cp  # deferred: ~1 s import, needed only when a design is not cached
+
+    c = ideal_difference(length, delay)
+    bias = bias_matrix(length, d2)
+    # Scale the objective so that its optimum is O(1): interior-point tolerances are absolute.
+    scale = 1.0 / sigma2
+    w_hat = cp.Variable(length)
+    objective = cp.square(cp.norm1(bias @ w_hat)) + sigma2 * cp.sum_squares(c - w_hat)
+    problem = cp.Problem(
+        cp.Minimize(scale * objective), [exactness_matrix(length) @ w_hat == 0]
+    )
+    start = time.perf_counter()
+    try:
+        problem.solve(solver=SOLVER)
+    except cp.error.SolverError as exc:  # pragma: no cover - solver-internal failure
+        raise FilterDesignError(f"solver {SOLVER} failed: {exc}") from exc
+    elapsed = time.perf_counter() - start
+    if problem.status not in ("optimal", "optimal_inaccurate") or w_hat.value is None:
+        raise FilterDesignError(f"solver {SOLVER} returned status {problem.status!r}")
+    taps = c - np.asarray(w_hat.value, dtype=np.float64)
+    # Project onto the exactness constraints exactly (removes the solver's ~1e-9 residual).
+    a = exactness_matrix(length)
+    taps = taps + a.T @ np.linalg.solve(a @ a.T, a @ (c - taps))
+    res_sum, res_ramp = exactness_residual(taps, delay)
+    return OFDDesign(
+        length=length,
+        d2=float(d2),
+        sigma2=float(sigma2),
+        delay=delay,
+        taps=tuple(float(t) for t in taps),
+        worst_case_mse=worst_case_mse(taps, d2, sigma2, delay),
+        residual_sum=res_sum,
+        residual_ramp=res_ramp,
+        solve_time_s=elapsed,
+        solver=SOLVER,
+        solver_version=solver_version(),
+    )
+
+
+def _check_length_delay(length: int, delay: int) -> None:
+    if int(length) != length or length < 3:
+        raise FilterDesignError(f"length must be an integer >= 3, got {length!r}")
+    if int(delay) != delay or not 1 <= delay <= length - 1:
+        raise FilterDesignError(f"delay must be an integer in [1, length-1], got {delay!r}")

@@ -1,0 +1,1 @@
+"""Adapters that touch files: configuration, calibration state, filter-tap cache."""
