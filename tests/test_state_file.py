@@ -20,7 +20,6 @@ import pytest
 
 from service.core.calibration import CalibrationBuffer
 from service.errors import StateError
-from service.io import state_file
 from service.io.state_file import LoadResult, load_state, write_state
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -138,7 +137,7 @@ def test_failure_before_rename_removes_temp_and_keeps_old_file(
     path = tmp_path / "state.json"
     write_state(path, {"v": "old"})
     before = path.read_bytes()
-    monkeypatch.setattr(state_file.os, step, _failing(OSError(errno.EIO, os.strerror(errno.EIO))))
+    monkeypatch.setattr(os, step, _failing(OSError(errno.EIO, os.strerror(errno.EIO))))
     with pytest.raises(StateError, match=os.strerror(errno.EIO)) as info:
         write_state(path, {"v": "new"})
     assert str(path) in str(info.value)
@@ -159,7 +158,7 @@ def test_directory_sync_failure_is_reported_but_new_version_complete(
             raise OSError(errno.EIO, os.strerror(errno.EIO))
         return real_open(file, flags, *args, **kwargs)
 
-    monkeypatch.setattr(state_file.os, "open", open_no_dirs)
+    monkeypatch.setattr(os, "open", open_no_dirs)
     with pytest.raises(StateError, match="directory"):
         write_state(path, {"v": "new"})
     monkeypatch.undo()
@@ -239,9 +238,7 @@ def test_second_corruption_gets_next_number(tmp_path: Path) -> None:
 def test_quarantine_failure_is_reported(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = tmp_path / "state.json"
     path.write_bytes(b"garbage")
-    monkeypatch.setattr(
-        state_file.os, "rename", _failing(OSError(errno.EROFS, os.strerror(errno.EROFS)))
-    )
+    monkeypatch.setattr(os, "rename", _failing(OSError(errno.EROFS, os.strerror(errno.EROFS))))
     result = load_state(path)
     assert result.payload is None
     assert result.quarantined is None

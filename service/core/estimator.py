@@ -178,7 +178,11 @@ class FrictionEstimator:
         if self._ref_idx:
             v = 0.0
             for i in self._ref_idx:
-                v += wheel_speeds_mps[i]
+                w = wheel_speeds_mps[i]
+                if not (w >= 0.0 and w < 150.0):  # rejects NaN as well
+                    self._restart("bad_wheel_speed")
+                    return None
+                v += w
             v *= self._ref_scale
         elif velocity_mps is None:
             self._restart("missing_velocity")

@@ -1,0 +1,135 @@
+"""Speed of the estimator core, against floors measured in the same run.
+
+    python benchmarks/bench_core.py [--repeats 7] [--json]
+
+Per-sample cost of ``FrictionEstimator.update`` (four wheels, OFD length 40) for one and two
+braked wheels, on a synthetic drive of crescendo brakes; floors: a bare Python loop passing the
+same arguments to a no-op, and the 40-tap streaming FIR alone. Then the time of a 100-tap OFD
+design (the convex solve, cvxpy already imported). Medians over repeats; ratios to the floor.
+Targets: ≤ 10 µs per sample; 100-tap design < 0.5 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from synthetic import crescendo  # noqa: E402
+
+from service.config import BrakingConfig, EstimatorConfig, VelocityConfig  # noqa: E402
+from service.core.estimator import FrictionEstimator  # noqa: E402
+from service.core.fir import StreamingFIR  # noqa: E402
+from service.core.ofd import design_ofd  # noqa: E402
+
+
+def _samples(cfg: EstimatorConfig, n_maneuvers: int) -> list[tuple[float, tuple[float, ...]]]:
+    out: list[tuple[float, tuple[float, ...]]] = []
+    t0 = 0.0
+    for i in range(n_maneuvers):
+        chunk = list(crescendo(cfg, k=30 - (i % 2) * 10, noise_mps=0.003, t0=t0, seed=i))
+        out.extend(chunk)
+        t0 = chunk[-1][0] + cfg.sampling.period_s
+    return out
+
+
+def _median_per_sample(fn, n: int, repeats: int) -> float:  # type: ignore[no-untyped-def]
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - start) / n)
+    return statistics.median(times)
+
+
+def bench_update(cfg: EstimatorConfig, taps: tuple[float, ...], repeats: int) -> dict[str, float]:
+    samples = _samples(cfg, 6)
+    n = len(samples)
+
+    def run_estimator() -> None:
+        est = FrictionEstimator(cfg, taps)
+        update = est.update
+        for t, w in samples:
+            update(t, w)
+
+    def noop(t: float, w: tuple[float, ...], v: float | None = None) -> None:
+        return None
+
+    def run_floor() -> None:
+        for t, w in samples:
+            noop(t, w)
+
+    def run_fir() -> None:
+        fir = StreamingFIR(taps)
+        push = fir.push
+        for _t, w in samples:
+            push(w[2])
+
+    est_s = _median_per_sample(run_estimator, n, repeats)
+    floor_s = _median_per_sample(run_floor, n, repeats)
+    fir_s = _median_per_sample(run_fir, n, repeats)
+    return {
+        "samples": n,
+        "update_us": est_s * 1e6,
+        "loop_floor_us": floor_s * 1e6,
+        "fir_only_us": fir_s * 1e6,
+        "ratio_to_fir": est_s / fir_s,
+        "samples_per_s": 1.0 / est_s,
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+
+    results: dict[str, object] = {}
+    base = EstimatorConfig()
+    design = design_ofd(40, 2e-4, 0.04)  # also imports cvxpy before the timed designs
+    results["one_braked_wheel"] = bench_update(base, design.taps, args.repeats)
+    two = base.model_copy(
+        update={
+            "braking": BrakingConfig(braked_wheels=["fl", "fr"], brake_share={"fl": 0.5, "fr": 0.5}),
+            "velocity": VelocityConfig(reference_wheels=["rl", "rr"]),
+        }
+    )
+    results["two_braked_wheels"] = bench_update(two, design.taps, args.repeats)
+    design_times = [design_ofd(100, 2e-4, 0.04).solve_time_s for _ in range(args.repeats)]
+    wall = []
+    for _ in range(3):
+        start = time.perf_counter()
+        design_ofd(100, 2e-4, 0.04)
+        wall.append(time.perf_counter() - start)
+    results["design_100_taps"] = {
+        "solve_median_s": statistics.median(design_times),
+        "call_median_s": statistics.median(wall),
+    }
+    if args.json:
+        print(json.dumps(results, indent=2))
+        return 0
+    for name in ("one_braked_wheel", "two_braked_wheels"):
+        r = results[name]
+        assert isinstance(r, dict)
+        print(
+            f"{name:18s}: {r['update_us']:6.2f} us/sample median "
+            f"({r['samples_per_s']:,.0f} samples/s; {r['samples']} samples); floors: bare loop "
+            f"{r['loop_floor_us']:.2f} us, 40-tap FIR alone {r['fir_only_us']:.2f} us "
+            f"(ratio {r['ratio_to_fir']:.1f}x)"
+        )
+    d = results["design_100_taps"]
+    assert isinstance(d, dict)
+    print(
+        f"design 100 taps    : solve {d['solve_median_s'] * 1e3:.1f} ms median, whole call "
+        f"{d['call_median_s'] * 1e3:.1f} ms median (cvxpy imported)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

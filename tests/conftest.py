@@ -1,0 +1,33 @@
+"""Shared fixtures: designed taps are solved once per session."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import pytest
+
+from service.config import EstimatorConfig
+from service.core.ofd import OFDDesign, design_ofd
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+
+
+@functools.lru_cache(maxsize=None)
+def cached_design(length: int, d2: float, sigma2: float, delay: int = 1) -> OFDDesign:
+    """design_ofd, memoised across the test session."""
+    return design_ofd(length, d2, sigma2, delay)
+
+
+def taps_for(cfg: EstimatorConfig) -> tuple[float, ...]:
+    """Taps of the configured differentiator."""
+    d = cfg.differentiator
+    return cached_design(
+        d.length, d.second_difference_bound_mps, d.noise_variance_m2ps2, d.delay_samples
+    ).taps
+
+
+@pytest.fixture
+def default_config() -> EstimatorConfig:
+    return EstimatorConfig()

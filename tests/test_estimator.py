@@ -1,0 +1,194 @@
+"""The whole per-sample pipeline on hand-checkable synthetic brakes (tests/synthetic.py)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from service.config import (
+    BrakingConfig,
+    CalibrationConfig,
+    ClassifierConfig,
+    DifferentiatorConfig,
+    EstimatorConfig,
+    NormalForceConfig,
+    VelocityConfig,
+)
+from service.core.classifier import FrictionClass
+from service.core.estimator import FrictionEstimator
+from synthetic import crescendo
+from conftest import taps_for
+
+
+def run(est: FrictionEstimator, samples, velocity=None):  # type: ignore[no-untyped-def]
+    events = []
+    for t, w in samples:
+        out = est.update(t, w, velocity)
+        if out:
+            events.extend(out)
+    return events
+
+
+def make(cfg: EstimatorConfig) -> FrictionEstimator:
+    return FrictionEstimator(cfg, taps_for(cfg))
+
+
+@pytest.mark.parametrize("k_true", [20.0, 30.0, 45.0])
+def test_recovers_slip_slope_of_a_noise_free_brake(k_true: float) -> None:
+    cfg = EstimatorConfig()
+    est = make(cfg)
+    events = run(est, crescendo(cfg, k=k_true, peak_demand=0.5))
+    assert len(events) == 1
+    (e,) = events
+    assert e.k is not None
+    # Only the differentiator's residual error on a ramp-then-corner signal remains.
+    assert e.k == pytest.approx(k_true, rel=0.02)
+    assert e.demand == pytest.approx(0.5, abs=0.03)
+    expected = FrictionClass.HIGH if k_true / 30.0 > 0.94 else FrictionClass.REDUCED
+    assert e.friction_class is expected
+
+
+@pytest.mark.parametrize("delay", [1, 3, 8])
+def test_time_alignment_holds_for_every_delay(delay: int) -> None:
+    # Slip and velocity are delayed to n - d + 1/2 to meet the OFD's estimate; a mismatch would
+    # bias k by the slip's change over the misalignment.
+    cfg = EstimatorConfig(differentiator=DifferentiatorConfig(delay_samples=delay))
+    events = run(make(cfg), crescendo(cfg, k=30.0, peak_demand=0.5))
+    assert len(events) == 1 and events[0].k == pytest.approx(30.0, rel=0.02)
+
+
+def test_noisy_wheel_speeds_still_separate_surfaces() -> None:
+    cfg = EstimatorConfig()
+    est = make(cfg)
+    dry = run(est, crescendo(cfg, k=30.0, peak_demand=0.5, noise_mps=0.003, seed=1))
+    slippery = run(
+        est, crescendo(cfg, k=20.0, peak_demand=0.5, noise_mps=0.003, seed=2, t0=100.0)
+    )
+    assert [e.friction_class for e in dry] == [FrictionClass.HIGH]
+    assert [e.friction_class for e in slippery] == [FrictionClass.REDUCED]
+
+
+def test_gap_in_timestamps_restarts_filters_and_drops_the_maneuver() -> None:
+    cfg = EstimatorConfig()
+    est = make(cfg)
+    samples = list(crescendo(cfg, k=30.0, peak_demand=0.5))
+    mid = len(samples) // 2  # inside the brake
+    shifted = samples[:mid] + [(t + 1.0, w) for t, w in samples[mid:]]
+    events = run(est, shifted)
+    assert est.resets.get("gap") == 1
+    # The maneuver in progress was dropped; whatever follows the gap is a fresh, partial one.
+    assert all(e.t_start > samples[mid][0] for e in events)
+
+
+def test_backwards_and_duplicate_timestamps_never_raise() -> None:
+    cfg = EstimatorConfig()
+    est = make(cfg)
+    samples = list(crescendo(cfg, k=30.0, peak_demand=0.5))
+    seq = samples[:300] + [samples[299]] + [samples[250]] + samples[300:]
+    run(est, seq)
+    assert est.resets.get("backwards") == 1
+    assert est.resets.get("duplicate") == 1
+    assert est.resets.get("gap") == 1  # 250 -> 300 is a 0.5 s step
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -1.0, 1e6])
+def test_bad_wheel_speed_restarts_instead_of_propagating(bad: float) -> None:
+    cfg = EstimatorConfig()
+    est = make(cfg)
+    samples = list(crescendo(cfg, k=30.0, peak_demand=0.5))
+    t, w = samples[100]
+    samples[100] = (t, (bad, w[1], w[2], w[3]))
+    samples[101] = (samples[101][0], (w[0], w[1], bad, w[3]))  # a reference wheel too
+    run(est, samples)
+    assert est.resets.get("bad_wheel_speed", 0) + est.resets.get("bad_velocity", 0) == 2
+    v = est.verdict()
+    assert all(math.isfinite(x) for x in (v.k_star, v.demand, v.mu_lower_bound))
+
+
+def test_self_calibration_follows_a_softer_tyre_and_ignores_slippery_roads() -> None:
+    cfg = EstimatorConfig(calibration=CalibrationConfig(mu_cal=0.6, buffer_maneuvers=3))
+    est = make(cfg)
+    t0 = 0.0
+    # Slippery-road brakes (k=18) never reach µcal: they must not enter the buffer.
+    for i in range(3):
+        run(est, crescendo(cfg, k=18.0, peak_demand=0.5, t0=t0, seed=i))
+        t0 += 100.0
+    assert est.channels[0].calibration.reference.source == "factory"
+    assert est.verdict().friction_class is FrictionClass.REDUCED
+    # A tyre whose dry slope dropped to 22 proves the road by reaching |µ| ≥ 0.6.
+    for i in range(3):
+        run(est, crescendo(cfg, k=22.0, peak_demand=0.68, t0=t0, seed=10 + i))
+        t0 += 100.0
+    ref = est.channels[0].calibration.reference
+    assert ref.source == "adaptive"
+    assert ref.k_star == pytest.approx(22.0, rel=0.03)
+    # Ordinary brakes on that dry road are now HIGH, relative to the adapted k*.
+    events = run(est, crescendo(cfg, k=22.0, peak_demand=0.45, t0=t0, seed=99))
+    assert [e.friction_class for e in events] == [FrictionClass.HIGH]
+    assert events[0].basis == "ratio"
+
+
+def test_demand_beyond_high_bound_proves_high_by_itself() -> None:
+    cfg = EstimatorConfig()
+    events = run(make(cfg), crescendo(cfg, k=15.0, peak_demand=0.8))
+    assert [(e.friction_class, e.basis) for e in events] == [(FrictionClass.HIGH, "demand")]
+
+
+def test_estimate_ages_out_to_not_available() -> None:
+    cfg = EstimatorConfig(classifier=ClassifierConfig(max_age_s=30.0))
+    est = make(cfg)
+    (e,) = run(est, crescendo(cfg, k=30.0, peak_demand=0.5))
+    assert est.verdict(e.t_end + 29.0).friction_class is FrictionClass.HIGH
+    late = est.verdict(e.t_end + 31.0)
+    assert late.friction_class is FrictionClass.NOT_AVAILABLE
+    assert late.estimate is None and late.age_s is None and late.mu_lower_bound == 0.0
+
+
+def test_no_data_gives_not_available() -> None:
+    est = make(EstimatorConfig())
+    v = est.verdict()
+    assert v.friction_class is FrictionClass.NOT_AVAILABLE and not v.inputs_ok
+    assert v.k_star == 30.0 and v.k_star_source == "factory"
+
+
+def test_calibration_round_trips_through_payload() -> None:
+    cfg = EstimatorConfig()
+    a = make(cfg)
+    run(a, crescendo(cfg, k=24.0, peak_demand=0.7))
+    payload = a.calibration_payload()
+    b = make(cfg)
+    assert b.restore_calibration(payload) == []
+    assert b.channels[0].calibration.reference == a.channels[0].calibration.reference
+    assert b.restore_calibration({}) == ["no calibration stored for wheel fl"]
+    warnings = b.restore_calibration({"fl": {"maneuvers": [[["x", 0.0]]]}})
+    assert len(warnings) == 1 and "malformed" in warnings[0]
+
+
+def test_same_samples_same_events() -> None:
+    cfg = EstimatorConfig()
+    samples = list(crescendo(cfg, k=25.0, peak_demand=0.55, noise_mps=0.004, seed=7))
+    assert run(make(cfg), samples) == run(make(cfg), samples)
+
+
+def test_four_wheel_braking_with_separate_velocity_and_pitch_model() -> None:
+    cfg = EstimatorConfig(
+        braking=BrakingConfig(
+            braked_wheels=["fl", "fr", "rl", "rr"],
+            brake_share={"fl": 0.35, "fr": 0.35, "rl": 0.15, "rr": 0.15},
+        ),
+        velocity=VelocityConfig(reference_wheels=[]),
+        normal_force=NormalForceConfig(model="pitch"),
+    )
+    est = make(cfg)
+    # Feed a coast at constant speed: no maneuver, nothing raised, velocity input required.
+    for i in range(200):
+        assert est.update(i * 0.01, (20.0, 20.0, 20.0, 20.0), 20.0) is None
+    assert est.verdict().inputs_ok
+    est.update(2.0, (20.0, 20.0, 20.0, 20.0), None)
+    assert est.resets.get("missing_velocity") == 1
+
+
+def test_taps_length_must_match_config() -> None:
+    with pytest.raises(ValueError, match="expected 40 taps"):
+        FrictionEstimator(EstimatorConfig(), (1.0, -1.0, 0.0))
