@@ -20,12 +20,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from synthetic import crescendo  # noqa: E402
-
-from service.config import BrakingConfig, EstimatorConfig, VelocityConfig  # noqa: E402
-from service.core.estimator import FrictionEstimator  # noqa: E402
-from service.core.fir import StreamingFIR  # noqa: E402
-from service.core.ofd import design_ofd  # noqa: E402
+from service.config import BrakingConfig, EstimatorConfig, VelocityConfig
+from service.core.estimator import FrictionEstimator
+from service.core.fir import StreamingFIR
+from service.core.ofd import design_ofd
+from synthetic import crescendo
 
 
 def _samples(cfg: EstimatorConfig, n_maneuvers: int) -> list[tuple[float, tuple[float, ...]]]:
@@ -95,7 +94,9 @@ def main() -> int:
     results["one_braked_wheel"] = bench_update(base, design.taps, args.repeats)
     two = base.model_copy(
         update={
-            "braking": BrakingConfig(braked_wheels=["fl", "fr"], brake_share={"fl": 0.5, "fr": 0.5}),
+            "braking": BrakingConfig(
+                braked_wheels=["fl", "fr"], brake_share={"fl": 0.5, "fr": 0.5}
+            ),
             "velocity": VelocityConfig(reference_wheels=["rl", "rr"]),
         }
     )

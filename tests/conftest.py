@@ -14,7 +14,7 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def cached_design(length: int, d2: float, sigma2: float, delay: int = 1) -> OFDDesign:
     """design_ofd, memoised across the test session."""
     return design_ofd(length, d2, sigma2, delay)

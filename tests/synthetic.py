@@ -43,7 +43,7 @@ def crescendo(
     h_over_l = veh.cg_height_m / veh.wheelbase_m
     n_static_fl = veh.static_load_n.fl
     total = 2 * t_coast + 2 * t_ramp + t_hold
-    n = int(round(total / dt))
+    n = round(total / dt)
     v = v0
     for i in range(n):
         t = i * dt

@@ -59,14 +59,14 @@ def test_estimate_example_drive(tmp_path: Path) -> None:
     assert state.is_file()
     # A second run starts from the saved, adapted k*.
     again = cli("estimate", "examples/two_surfaces.csv", "--state", str(state), "--json")
-    first = [json.loads(line) for line in again.stdout.splitlines()][0]
+    first = json.loads(again.stdout.splitlines()[0])
     assert first["k_star"] != 30.0
 
 
 def test_estimate_reports_bad_lines_and_rejects_non_csv(tmp_path: Path) -> None:
     src = (REPO / "examples" / "two_surfaces.csv").read_text().splitlines()
     bad = tmp_path / "bad.csv"
-    lines = src[:500] + ["1.0,abc,1,1,1", "2.0,1,1"] + src[500:]
+    lines = [*src[:500], "1.0,abc,1,1,1", "2.0,1,1", *src[500:]]
     bad.write_text("\n".join(lines) + "\n")
     proc = cli("estimate", str(bad), "--factory")
     assert proc.returncode == 0, proc.stderr

@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from conftest import taps_for
 from service.config import (
     BrakingConfig,
     CalibrationConfig,
@@ -18,7 +19,6 @@ from service.config import (
 from service.core.classifier import FrictionClass
 from service.core.estimator import FrictionEstimator
 from synthetic import crescendo
-from conftest import taps_for
 
 
 def run(est: FrictionEstimator, samples, velocity=None):  # type: ignore[no-untyped-def]
@@ -85,7 +85,7 @@ def test_backwards_and_duplicate_timestamps_never_raise() -> None:
     cfg = EstimatorConfig()
     est = make(cfg)
     samples = list(crescendo(cfg, k=30.0, peak_demand=0.5))
-    seq = samples[:300] + [samples[299]] + [samples[250]] + samples[300:]
+    seq = [*samples[:300], samples[299], samples[250], *samples[300:]]
     run(est, seq)
     assert est.resets.get("backwards") == 1
     assert est.resets.get("duplicate") == 1

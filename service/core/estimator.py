@@ -30,6 +30,7 @@ from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker
 from service.core.normal_force import make_load_transfer
 from service.core.road_force import brake_shares
 
+
 @dataclass(frozen=True)
 class Verdict:
     """The vehicle's friction verdict at time ``t_s`` (the newest sample's timestamp).

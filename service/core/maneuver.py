@@ -12,13 +12,13 @@ away faster than ``max_slip_rate_per_s``; nothing after that enters the fit or t
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 from service.config import ManeuverConfig, RLSConfig, Wheel
 from service.core.rls import RLSSlipSlope, SlopeEstimate
 
 
-class EndReason(str, Enum):
+class EndReason(StrEnum):
     """Why a maneuver ended."""
 
     RELEASED = "released"

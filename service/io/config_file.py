@@ -16,10 +16,12 @@ from pydantic import ValidationError
 from service.config import Config
 from service.errors import ConfigError
 
+KeyPath = tuple[str | int, ...]
 
-def _node_lines(node: yaml.Node, prefix: tuple[str | int, ...] = ()) -> dict[tuple[str | int, ...], int]:
+
+def _node_lines(node: yaml.Node, prefix: KeyPath = ()) -> dict[KeyPath, int]:
     """Map each key path of a composed YAML document to its 1-based line number."""
-    lines: dict[tuple[str | int, ...], int] = {prefix: node.start_mark.line + 1}
+    lines: dict[KeyPath, int] = {prefix: node.start_mark.line + 1}
     if isinstance(node, yaml.MappingNode):
         for key_node, value_node in node.value:
             key = key_node.value
@@ -33,7 +35,7 @@ def _node_lines(node: yaml.Node, prefix: tuple[str | int, ...] = ()) -> dict[tup
     return lines
 
 
-def _locate(lines: dict[tuple[str | int, ...], int], loc: tuple[str | int, ...]) -> int | None:
+def _locate(lines: dict[KeyPath, int], loc: KeyPath) -> int | None:
     """Line of the deepest known prefix of ``loc`` (a missing key points at its parent)."""
     for end in range(len(loc), -1, -1):
         line = lines.get(tuple(loc[:end]))
@@ -61,7 +63,8 @@ def parse_config(text: str, source: str = "<config>") -> Config:
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError([f"{source}:1: the top level must be a mapping, not {type(data).__name__}"])
+        kind = type(data).__name__
+        raise ConfigError([f"{source}:1: the top level must be a mapping, not {kind}"])
     lines = _node_lines(node) if node is not None else {}
     try:
         return Config.model_validate(data)

@@ -44,7 +44,7 @@ def cache_key(
 def _read_designs(text: str) -> dict[str, OFDDesign]:
     data = json.loads(text)
     if not isinstance(data, dict) or data.get("format") != CACHE_FORMAT:
-        raise ValueError("not a roadfriction tap cache of format %d" % CACHE_FORMAT)
+        raise ValueError(f"not a roadfriction tap cache of format {CACHE_FORMAT}")
     out = {}
     for key, entry in data["designs"].items():
         design = OFDDesign.from_json_dict(entry)
