@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from conftest import taps_for
 from service.config import (
@@ -192,3 +194,30 @@ def test_four_wheel_braking_with_separate_velocity_and_pitch_model() -> None:
 def test_taps_length_must_match_config() -> None:
     with pytest.raises(ValueError, match="expected 40 taps"):
         FrictionEstimator(EstimatorConfig(), (1.0, -1.0, 0.0))
+
+
+_speeds = st.floats(allow_nan=True, allow_infinity=True, width=64) | st.floats(0.0, 60.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(-1e3, 1e3) | st.just(math.nan),
+            st.tuples(_speeds, _speeds, _speeds, _speeds),
+        ),
+        min_size=1,
+        max_size=120,
+    )
+)
+def test_arbitrary_samples_never_raise_and_verdict_stays_finite(samples) -> None:  # type: ignore[no-untyped-def]
+    cfg = EstimatorConfig()
+    est = make(cfg)
+    # Prefix a valid warm-up so the arbitrary part also reaches the warmed-up code path.
+    warm = [(-2000.0 + i * 0.01, (20.0, 20.0, 20.0, 20.0)) for i in range(60)]
+    for t, w in warm + [(t - 900.0, w) for t, w in samples]:
+        est.update(t, w)
+    v = est.verdict()
+    assert v.friction_class in FrictionClass
+    for x in (v.k_star, v.demand, v.mu_lower_bound, v.calibration_fill):
+        assert math.isfinite(x)

@@ -600,20 +600,11 @@ def test_design_rejects_invalid_inputs(length, d2, sigma2, delay):
         design_ofd(length, d2, sigma2, delay)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=(TypeError, IndexError),
-    reason="BUG: _check_length_delay accepts integral floats (5.0) but ideal_difference then "
-    "fails in np.zeros / indexing with TypeError / IndexError instead of designing the "
-    "filter or raising FilterDesignError",
-)
 @pytest.mark.parametrize(("length", "delay"), [(5.0, 1), (5, 1.0)])
-def test_design_integral_float_inputs_design_or_raise_filter_design_error(length, delay):
-    try:
-        design = design_ofd(length, 0.1, 0.1, delay)
-    except FilterDesignError:
-        return
-    assert len(design.taps) == 5
+def test_design_rejects_float_length_and_delay(length, delay):
+    # 5.0 is not silently truncated: a typed error, never a TypeError from numpy.
+    with pytest.raises(FilterDesignError, match="must be an integer"):
+        design_ofd(length, 0.1, 0.1, delay)
 
 
 def test_design_accepts_the_boundary_inputs():

@@ -15,8 +15,6 @@ from typing import Any
 
 from service.core.regression import fit_slip_line
 
-SCHEMA_VERSION = 1
-
 
 @dataclass(frozen=True)
 class ReferenceSlope:

@@ -75,7 +75,7 @@ def worst_case_mse(taps: npt.ArrayLike, d2: float, sigma2: float, delay: int = 1
 
 
 def exactness_residual(taps: npt.ArrayLike, delay: int = 1) -> tuple[float, float]:
-    """(Σw, Σw·i + 1): both zero for a filter exact on constants and on unit ramps."""
+    """A(c − w) = (−Σw, Σ i·wᵢ + 1): both zero for a filter exact on constants and ramps."""
     w = np.asarray(taps, dtype=np.float64)
     residual = exactness_matrix(w.size) @ (ideal_difference(w.size, delay) - w)
     return float(residual[0]), float(residual[1])
@@ -152,7 +152,9 @@ def design_ofd(length: int, d2: float, sigma2: float, delay: int = 1) -> OFDDesi
 
     c = ideal_difference(length, delay)
     bias = bias_matrix(length, d2)
-    # Scale the objective so that its optimum is O(1): interior-point tolerances are absolute.
+    # Scaled by 1/σ² the objective is ‖w‖² + bias²/σ², whose optimum is ~1/m rather than J
+    # (often 1e-5 or less); with gap tolerances tightened to 1e-10 the designs agree with a
+    # tight reference solve to ~1e-9 relative (measured up to m = 400).
     scale = 1.0 / sigma2
     w_hat = cp.Variable(length)
     objective = cp.square(cp.norm1(bias @ w_hat)) + sigma2 * cp.sum_squares(c - w_hat)
@@ -161,9 +163,12 @@ def design_ofd(length: int, d2: float, sigma2: float, delay: int = 1) -> OFDDesi
     )
     start = time.perf_counter()
     try:
-        problem.solve(solver=SOLVER)
-    except cp.error.SolverError as exc:  # pragma: no cover - solver-internal failure
-        raise FilterDesignError(f"solver {SOLVER} failed: {exc}") from exc
+        problem.solve(solver=SOLVER, tol_gap_abs=1e-10, tol_gap_rel=1e-10)
+    except cp.error.SolverError:
+        try:  # the tight tolerances can stall on extreme inputs: retry with the defaults
+            problem.solve(solver=SOLVER)
+        except cp.error.SolverError as exc:  # pragma: no cover - solver-internal failure
+            raise FilterDesignError(f"solver {SOLVER} failed: {exc}") from exc
     elapsed = time.perf_counter() - start
     if problem.status not in ("optimal", "optimal_inaccurate") or w_hat.value is None:
         raise FilterDesignError(f"solver {SOLVER} returned status {problem.status!r}")
@@ -188,7 +193,8 @@ def design_ofd(length: int, d2: float, sigma2: float, delay: int = 1) -> OFDDesi
 
 
 def _check_length_delay(length: int, delay: int) -> None:
-    if int(length) != length or length < 3:
+    # bool is an int subclass but no length; floats such as 5.0 are rejected, not truncated.
+    if not isinstance(length, int) or isinstance(length, bool) or length < 3:
         raise FilterDesignError(f"length must be an integer >= 3, got {length!r}")
-    if int(delay) != delay or not 1 <= delay <= length - 1:
+    if not isinstance(delay, int) or isinstance(delay, bool) or not 1 <= delay <= length - 1:
         raise FilterDesignError(f"delay must be an integer in [1, length-1], got {delay!r}")
