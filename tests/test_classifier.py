@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -77,8 +78,7 @@ def test_ratio_below_high_ratio_is_reduced() -> None:
 
 
 def test_ratio_exactly_at_threshold_is_not_high() -> None:
-    # "above 0.94" is strict: k = 0.94·k* exactly is REDUCED. 0.94·50 = 47 (exact in binary
-    # after the division? 47/50 == 0.94 in floats, checked below).
+    # "above 0.94" is strict: a ratio of exactly 0.94 is REDUCED (47/50 rounds to the float 0.94).
     assert 47.0 / 50.0 == 0.94
     est = classify_maneuver(_result(47.0), 50.0, CFG)
     assert est is not None and est.friction_class is FrictionClass.REDUCED
@@ -329,7 +329,9 @@ def test_json_round_trip_of_factory_state() -> None:
         (lambda d: d.pop("maneuvers"), KeyError),
     ],
 )
-def test_json_load_malformed_leaves_buffer_unchanged(mutate, exc) -> None:  # type: ignore[no-untyped-def]
+def test_json_load_malformed_leaves_buffer_unchanged(
+    mutate: Callable[[dict[str, Any]], object], exc: type[Exception]
+) -> None:
     buf = _filled_buffer()
     before_maneuvers, before_ref = buf.maneuvers, buf.reference
     # Load into a *different* valid buffer state so that "unchanged" is observable.
@@ -351,4 +353,4 @@ def test_reference_is_frozen() -> None:
     ref = CalibrationBuffer(5, 30.0).reference
     with pytest.raises(AttributeError):
         ref.k_star = 1.0  # type: ignore[misc]
-    assert replace(ref, k_star=1.0).k_star == 1.0
+    assert ref.k_star == 30.0

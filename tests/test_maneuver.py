@@ -94,6 +94,7 @@ def test_crescendo_gives_one_maneuver(k: float, delta: float) -> None:
     assert r.k_cut.n_points == len(r.cut_points)
     slope, offset = np.polyfit(mus, slips, 1)
     assert 1.0 / slope == pytest.approx(k, rel=1e-9)  # noise-free line
+    assert offset == pytest.approx(delta, abs=1e-12)
     assert r.k_cut.k == pytest.approx(k, rel=1e-3)  # RLS prior P₀ = 1e4 adds a tiny bias
     assert r.k_cut.delta == pytest.approx(delta, abs=2e-5)
     assert r.k_cut.mu_span == pytest.approx(-mus.min() - -mus.max())

@@ -182,9 +182,7 @@ def test_quasi_static_conserves_total_load(force: float) -> None:
 
 def test_make_load_transfer_selects_model() -> None:
     assert isinstance(make_load_transfer(VEH, NormalForceConfig()), QuasiStaticLoadTransfer)
-    assert isinstance(
-        make_load_transfer(VEH, NormalForceConfig(model="pitch")), PitchLoadTransfer
-    )
+    assert isinstance(make_load_transfer(VEH, NormalForceConfig(model="pitch")), PitchLoadTransfer)
 
 
 # ---------------------------------------------------------------------- pitch transfer
@@ -284,3 +282,9 @@ def test_pitch_low_damping_overshoots() -> None:
     for _ in range(3000):  # 30 s
         loads = model.update(-8000.0, 0.01)
     assert loads[0] == pytest.approx(STATIC[0] + steady_gain, abs=5.0)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_slip_of_non_finite_speed_is_none(bad: float) -> None:
+    assert wheel_slip(bad, 20.0, 3.0) is None
+    assert wheel_slip(20.0, bad, 3.0) is None

@@ -265,7 +265,7 @@ def test_fit_slip_line_three_points_by_hand() -> None:
 
 
 def test_fit_slip_line_accepts_a_generator() -> None:
-    est = fit_slip_line(((-0.05 * i, -0.05 * i / 40) for i in range(12)))
+    est = fit_slip_line((-0.05 * i, -0.05 * i / 40) for i in range(12))
     assert est.k == pytest.approx(40.0, rel=1e-9)
     assert est.n_points == 12
 
@@ -287,12 +287,8 @@ def test_fit_slip_line_all_equal_mu_exact() -> None:
     assert not est.trusted
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: the mean of n copies of -0.3 is not exactly -0.3, Sxx is ~1e-32 > 0 and "
-    "theta1 = Sxy/Sxx is a ratio of round-off errors (k = 32 here) instead of None",
-)
 def test_fit_slip_line_all_equal_mu_inexact() -> None:
+    # The mean of ten copies of -0.3 is not exactly -0.3: Sxx is round-off, not a spread.
     est = fit_slip_line([(-0.3, -0.01)] * 10, min_points=1, min_mu_span=0.0)
     assert est.k is None
     assert not est.trusted

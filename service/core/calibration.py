@@ -95,6 +95,7 @@ class CalibrationBuffer:
                 if not (abs(mu_f) < 10 and abs(s_f) <= 1):
                     raise ValueError(f"point ({mu!r}, {s!r}) is out of range")
                 pts.append((mu_f, s_f))
-            maneuvers.append(tuple(pts))
+            if pts:  # as in add(): an empty maneuver carries nothing
+                maneuvers.append(tuple(pts))
         self._maneuvers = deque(maneuvers[-self.capacity :], maxlen=self.capacity)
         self._reference = self._compute()

@@ -29,6 +29,7 @@ from service.core.fir import StreamingFIR
 from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker
 from service.core.normal_force import make_load_transfer
 from service.core.road_force import brake_shares
+from service.core.slip import wheel_slip
 
 
 @dataclass(frozen=True)
@@ -215,13 +216,12 @@ class FrictionEstimator:
         t_point = t_s - self._lag_s
         events: list[WheelEstimate] | None = None
         for ch in self.channels:
-            wd = 0.5 * (ch.delay[0] + ch.delay[1])
-            denom = wd if wd > vd else vd
-            if denom < self._min_speed:
+            slip = wheel_slip(0.5 * (ch.delay[0] + ch.delay[1]), vd, self._min_speed)
+            if slip is None:  # too slow for a meaningful slip
                 result = ch.tracker.end(EndReason.LOW_SPEED)
             else:
                 mu = ch.share * force / loads[ch.index]
-                result = ch.tracker.update(t_point, mu, (wd - vd) / denom)  # slip, eq. 2.2
+                result = ch.tracker.update(t_point, mu, slip)
             if result is not None:
                 est = self._finish(ch, result)
                 if est is not None:

@@ -33,7 +33,8 @@ def fit_slip_line(
         sxx += dmu * dmu
         sxy += dmu * (s - mean_s)
     span = max(mu for mu, _ in pts) - min(mu for mu, _ in pts)
-    if sxx <= 0.0:
+    # span == 0: every µ equal; sxx is then only rounding error and sxy/sxx meaningless.
+    if sxx <= 0.0 or span == 0.0:
         return SlopeEstimate(k=None, delta=mean_s, n_points=n, mu_span=span, trusted=False)
     theta1 = sxy / sxx
     delta = mean_s - theta1 * mean_mu

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 
 def wheel_slip(wheel_speed_mps: float, velocity_mps: float, min_speed_mps: float) -> float | None:
     """Slip s = (rω − v) / max(rω, v), dimensionless; negative when braking.
@@ -14,7 +16,9 @@ def wheel_slip(wheel_speed_mps: float, velocity_mps: float, min_speed_mps: float
 
     A locked wheel (rω = 0) gives −1; a wheel spinning on the spot (v = 0) gives +1.
     """
+    if not (0.0 <= wheel_speed_mps < math.inf and 0.0 <= velocity_mps < math.inf):
+        return None  # negative, NaN or infinite input
     denominator = wheel_speed_mps if wheel_speed_mps > velocity_mps else velocity_mps
-    if denominator < min_speed_mps or wheel_speed_mps < 0.0 or velocity_mps < 0.0:
+    if denominator < min_speed_mps:
         return None
     return (wheel_speed_mps - velocity_mps) / denominator
