@@ -26,7 +26,7 @@ class Startup:
     estimator: FrictionEstimator
     design: OFDDesign
     taps_source: str
-    state_path: Path | None
+    state_path: Path
     state_restored: bool
     warnings: tuple[str, ...]
 
@@ -50,9 +50,8 @@ def build_estimator(
     estimator = FrictionEstimator(config.estimator, design.taps)
     warnings: list[str] = []
     restored = False
-    path: Path | None = None
+    path = state_path or resolve_path(config_path, config.files.state_file)
     if use_state:
-        path = state_path or resolve_path(config_path, config.files.state_file)
         loaded = load_state(path)
         if loaded.warning:
             warnings.append(loaded.warning)

@@ -82,3 +82,27 @@ def test_estimate_reports_bad_lines_and_rejects_non_csv(tmp_path: Path) -> None:
 def test_version_and_module_entry_point() -> None:
     proc = cli("--version")
     assert proc.returncode == 0 and proc.stdout.startswith("roadfriction ")
+
+
+def test_design_filter_save_to_bad_places_is_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": 1, "designs": {"x": {}}}')
+    for target in (bad, tmp_path / "nodir" / "x.json"):
+        proc = cli("design-filter", "-m", "10", "--d2", "0.001", "--sigma2", "0.01", "--json",
+                   "--save", str(target))
+        assert proc.returncode == 65, proc.stderr
+        assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
+
+
+def test_estimate_without_any_velocity_source_says_so(tmp_path: Path) -> None:
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text("estimator:\n  velocity:\n    reference_wheels: []\n")
+    proc = cli("estimate", "examples/two_surfaces.csv", "--config", str(cfg), "--factory")
+    assert proc.returncode == 65 and "no velocity_mps column" in proc.stderr
+
+
+def test_factory_run_can_still_save_state(tmp_path: Path) -> None:
+    state = tmp_path / "s.json"
+    proc = cli("estimate", "examples/two_surfaces.csv", "--factory", "--save-state",
+               "--state", str(state))
+    assert proc.returncode == 0 and state.is_file()

@@ -98,3 +98,9 @@ def test_valid_file_prints_resolved_config(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "mass_kg: 1500.0" in proc.stdout
     assert "k_star_factory: 30.0" in proc.stdout  # defaults filled in
+
+
+def test_recursive_alias_is_a_config_error() -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_config("a: &x [*x]\n", "c.yaml")
+    assert "recursive alias" in info.value.problems[0]

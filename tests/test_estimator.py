@@ -221,3 +221,35 @@ def test_arbitrary_samples_never_raise_and_verdict_stays_finite(samples) -> None
     assert v.friction_class in FrictionClass
     for x in (v.k_star, v.demand, v.mu_lower_bound, v.calibration_fill):
         assert math.isfinite(x)
+
+
+def test_one_corrupt_sample_while_cruising_proves_nothing() -> None:
+    cfg = EstimatorConfig()
+    est = make(cfg)
+    cruise = [(i * 0.01, (20.0, 20.0, 20.0, 20.0)) for i in range(300)]
+    cruise[150] = (cruise[150][0], (20.0, 20.0, 15.0, 15.0))  # reference wheels glitch
+    cruise[220] = (cruise[220][0], (40.0, 40.0, 40.0, 40.0))  # all wheels glitch
+    events = run(est, cruise)
+    assert events == []
+    assert est.verdict().friction_class is FrictionClass.NOT_AVAILABLE
+    assert est.resets.get("implausible_velocity_step", 0) >= 2
+
+
+def test_dropped_frames_are_interpolated_not_misscaled() -> None:
+    cfg = EstimatorConfig()
+    full = list(crescendo(cfg, k=30.0, peak_demand=0.5))
+    dropped = [s for i, s in enumerate(full) if i % 5 != 4]  # every 5th frame lost
+    (ref,) = run(make(cfg), full)
+    est = make(cfg)
+    (e,) = run(est, dropped)
+    assert est.resets.get("interpolated", 0) > 100
+    assert e.demand == pytest.approx(ref.demand, abs=0.01)
+    assert e.k == pytest.approx(30.0, rel=0.03)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_noise_at_the_configured_level_does_not_fake_instability(seed: int) -> None:
+    # σ = 0.2 m/s per wheel sample is the thesis's measured σ² = 0.04 (section 4.7).
+    cfg = EstimatorConfig()
+    events = run(make(cfg), crescendo(cfg, k=30.0, peak_demand=0.5, noise_mps=0.2, seed=seed))
+    assert all(e.basis != "limit" for e in events)

@@ -34,6 +34,26 @@ def _times(n: int, t0: float = 100.0) -> np.ndarray:
     return t0 + DT * np.arange(n)
 
 
+def held_demand(mu_values) -> float:
+    """Friction demand of a maneuver's stable points, independent of the tracker: the largest
+    |µ| held for three points in a row, the two values before the first point counting as 0."""
+    a = np.concatenate([[0.0, 0.0], np.abs(np.asarray(mu_values, dtype=float))])
+    if len(a) == 2:
+        return 0.0
+    return float(np.max(np.minimum(np.minimum(a[2:], a[1:-1]), a[:-2])))
+
+
+def first_unstable(t: np.ndarray, s: np.ndarray, cfg: ManeuverConfig = CFG) -> int | None:
+    """Index (within a maneuver's points t, s) of the first unstable point, or None: |s| beyond
+    max_slip, or slip run-away across a 10-point window faster than max_slip_rate_per_s."""
+    for j in range(len(s)):
+        if s[j] < -cfg.max_slip:
+            return j
+        if j >= 10 and (s[j - 10] - s[j]) > cfg.max_slip_rate_per_s * (t[j] - t[j - 10]):
+            return j
+    return None
+
+
 def _feed(
     tracker: ManeuverTracker, t: np.ndarray, mu: np.ndarray, s: np.ndarray
 ) -> list[tuple[int, ManeuverResult]]:
@@ -73,8 +93,11 @@ def test_crescendo_gives_one_maneuver(k: float, delta: float) -> None:
     assert r.t_end == pytest.approx(t[i_release - 1])  # last braking point
     assert r.n_points == i_release - i_start
     assert not r.unstable
+    assert first_unstable(t[i_start:i_release], s[i_start:i_release]) is None
 
-    assert r.demand == pytest.approx(0.5, abs=1e-12)
+    # the single peak sample (0.5) is not held for three points; its neighbours (0.4975) are
+    assert r.demand == pytest.approx(held_demand(mu[i_start:i_release]), abs=1e-12)
+    assert r.demand == pytest.approx(0.4975, abs=1e-12)
 
     # The cut fit: points from the start up to and including the first with |µ| ≥ µcut.
     i_cut = int(np.argmax(-mu >= 0.4))
@@ -115,7 +138,11 @@ def test_crescendo_below_mu_cut() -> None:
     results = _feed(_tracker(), _times(len(mu)), mu, s)
     assert len(results) == 1
     r = results[0][1]
-    assert r.demand == pytest.approx(0.3, abs=1e-12)
+    i_start = int(np.argmax(mu <= -0.05))
+    i_peak = int(np.argmin(mu))
+    i_release = i_peak + int(np.argmax(mu[i_peak:] > -0.03))
+    assert r.demand == pytest.approx(held_demand(mu[i_start:i_release]), abs=1e-12)
+    assert 0.29 < r.demand < 0.3
     assert r.k_cut is None
     assert r.cut_points == ()
     assert not r.unstable
@@ -126,7 +153,15 @@ def test_two_crescendos_give_two_maneuvers() -> None:
     mu = np.concatenate([_crescendo_mu(0.5), _crescendo_mu(0.3)])
     s = mu / 30
     results = _feed(_tracker(), _times(len(mu)), mu, s)
-    assert [round(r.demand, 9) for _, r in results] == [0.5, 0.3]
+    n1 = len(_crescendo_mu(0.5))
+    expected = []
+    for seg in (mu[:n1], mu[n1:]):
+        i_start = int(np.argmax(seg <= -0.05))
+        i_peak = int(np.argmin(seg))
+        i_release = i_peak + int(np.argmax(seg[i_peak:] > -0.03))
+        expected.append(round(held_demand(seg[i_start:i_release]), 9))
+    assert expected == [0.4975, 0.2985]
+    assert [round(r.demand, 9) for _, r in results] == expected
     assert results[0][1].k_cut is not None
     assert results[1][1].k_cut is None  # the second fit starts afresh
 
@@ -139,7 +174,9 @@ def test_live_demand_while_braking() -> None:
     for i in range(i_peak + 20):
         tracker.update(float(t[i]), float(mu[i]), float(mu[i]) / 30)
     assert tracker.active
-    assert tracker.demand == pytest.approx(0.5)
+    i_start = int(np.argmax(mu <= -0.05))
+    assert tracker.demand == pytest.approx(held_demand(mu[i_start : i_peak + 20]), abs=1e-12)
+    assert tracker.demand == pytest.approx(0.4975, abs=1e-12)
 
 
 # ----------------------------------------------------------------------- instability
@@ -156,10 +193,13 @@ def test_slip_beyond_max_slip_marks_unstable() -> None:
     assert len(results) == 1
     r = results[0][1]
     i_unstable = int(np.argmax(s < -0.15))
+    i_start = int(np.argmax(mu <= -0.05))
+    assert first_unstable(t[i_start:], s[i_start:]) == i_unstable - i_start
     assert r.unstable
-    # demand frozen at the last stable point
-    assert r.demand == pytest.approx(-mu[i_unstable - 1], abs=1e-12)
-    assert r.demand < 0.31
+    # demand frozen at the last stable point: held over the last three stable points
+    assert r.demand == pytest.approx(held_demand(mu[i_start:i_unstable]), abs=1e-12)
+    assert r.demand == pytest.approx(-mu[i_unstable - 3], abs=1e-12)
+    assert r.demand < 0.3
     assert r.k_cut is None
     assert r.cut_points == ()
 
@@ -172,28 +212,42 @@ def test_locking_after_mu_cut_keeps_the_cut_fit() -> None:
     lock = np.clip(-np.arange(len(mu) - i_peak) * DT * 5.0, -1.0, None)
     s = s.copy()
     s[i_peak:] += lock
-    results = _feed(_tracker(), _times(len(mu)), mu, s)
+    t = _times(len(mu))
+    results = _feed(_tracker(), t, mu, s)
     assert len(results) == 1
     r = results[0][1]
     assert r.unstable
     assert r.k_cut is not None
     assert r.k_cut.k == pytest.approx(30.0, rel=1e-3)
-    assert r.demand == pytest.approx(0.5, abs=1e-12)  # µ at the peak was still stable
+    i_start = int(np.argmax(mu <= -0.05))
+    j = first_unstable(t[i_start:], s[i_start:])
+    assert j is not None
+    i_unstable = i_start + j
+    assert i_unstable > i_peak + 1  # the peak and the point after it were still stable
+    assert r.demand == pytest.approx(held_demand(mu[i_start:i_unstable]), abs=1e-12)
+    assert r.demand == pytest.approx(0.4975, abs=1e-12)
 
 
 def test_fast_slip_jump_marks_unstable() -> None:
-    # Slip jumps by −0.05 in one 10 ms step (5/s > 2/s) while |s| stays well below 0.15.
+    # Slip jumps by −0.05 in one 10 ms step and stays there, while |s| stays well below 0.15.
+    # Across the 10-point window (0.1 s) that is 0.5/s > max_slip_rate_per_s = 0.3/s.
+    cfg = ManeuverConfig(max_slip_rate_per_s=0.3)
     mu = _crescendo_mu(0.5)
     s = mu / 30
+    t = _times(len(mu))
     i_jump = int(np.argmax(-mu >= 0.2))
     s = s.copy()
     s[i_jump:] -= 0.05
     assert np.max(np.abs(s)) < 0.15
-    results = _feed(_tracker(), _times(len(mu)), mu, s)
+    i_start = int(np.argmax(mu <= -0.05))
+    assert i_jump - i_start >= 10  # a full window of history before the jump
+    assert first_unstable(t[i_start:], s[i_start:], cfg) == i_jump - i_start
+    results = _feed(_tracker(cfg), t, mu, s)
     assert len(results) == 1
     r = results[0][1]
     assert r.unstable
-    assert r.demand == pytest.approx(-mu[i_jump - 1], abs=1e-12)
+    assert r.demand == pytest.approx(held_demand(mu[i_start:i_jump]), abs=1e-12)
+    assert r.demand == pytest.approx(-mu[i_jump - 3], abs=1e-12)
     assert r.k_cut is None and r.cut_points == ()
 
 
@@ -204,9 +258,15 @@ def test_slow_slip_drift_is_stable() -> None:
     i0 = int(np.argmax(-mu >= 0.2))
     s = s.copy()
     s[i0:] -= np.clip(np.arange(len(mu) - i0) * DT * 0.1, 0.0, 0.05)
-    r = _feed(_tracker(), _times(len(mu)), mu, s)[0][1]
+    t = _times(len(mu))
+    r = _feed(_tracker(), t, mu, s)[0][1]
     assert not r.unstable
-    assert r.demand == pytest.approx(0.5, abs=1e-12)
+    i_start = int(np.argmax(mu <= -0.05))
+    i_peak = int(np.argmin(mu))
+    i_release = i_peak + int(np.argmax(mu[i_peak:] > -0.03))
+    assert first_unstable(t[i_start:i_release], s[i_start:i_release]) is None
+    assert r.demand == pytest.approx(held_demand(mu[i_start:i_release]), abs=1e-12)
+    assert r.demand == pytest.approx(0.4975, abs=1e-12)
 
 
 # ------------------------------------------------------------------------- ending
@@ -276,8 +336,11 @@ def test_abort_then_remaining_ramp_is_a_new_maneuver() -> None:
     r = results[0][1]
     # the aborted part (start, peak 0.5) is gone
     assert r.t_start == pytest.approx(t[i_peak + 1])
-    assert r.demand == pytest.approx(-mu[i_peak + 1])
-    assert r.demand < 0.5
+    i_release = i_peak + int(np.argmax(mu[i_peak:] > -0.03))
+    # the first two points of the new maneuver count 0: the third is the first held value
+    assert r.demand == pytest.approx(held_demand(mu[i_peak + 1 : i_release]), abs=1e-12)
+    assert r.demand == pytest.approx(-mu[i_peak + 3], abs=1e-12)
+    assert r.demand < -mu[i_peak + 1]
 
 
 @pytest.mark.parametrize("dip_samples", [5, 15, 19])
@@ -294,11 +357,15 @@ def test_short_dip_does_not_end_the_maneuver(dip_samples: int) -> None:
     r = results[0][1]
     i_start = int(np.argmax(mu <= -0.05))
     assert r.t_start == pytest.approx(t[i_start])
-    assert r.demand == pytest.approx(0.5, abs=1e-12)
-    assert r.k_cut is not None
-    # the dip's points are not part of the maneuver or its fit
     i_peak = int(np.argmin(mu))
     i_release = i_peak + int(np.argmax(mu[i_peak:] > -0.03))
+    braking = mu[i_start:i_release]
+    braking = braking[braking <= -0.03]  # the dip's points are not part of the maneuver
+    assert len(braking) == i_release - i_start - dip_samples
+    assert r.demand == pytest.approx(held_demand(braking), abs=1e-12)
+    assert r.demand == pytest.approx(0.4975, abs=1e-12)
+    assert r.k_cut is not None
+    # the dip's points are not part of the maneuver or its fit
     assert r.n_points == i_release - i_start - dip_samples
     assert all(p[0] <= -0.03 for p in r.cut_points)
 
@@ -311,9 +378,15 @@ def test_long_dip_ends_the_maneuver() -> None:
     results = _feed(_tracker(), _times(len(mu)), mu, mu / 30)
     assert len(results) == 2
     first = results[0][1]
-    assert first.demand == pytest.approx(-mu[i_dip - 1], abs=1e-12)
+    i_start = int(np.argmax(mu <= -0.05))
+    assert first.demand == pytest.approx(held_demand(mu[i_start:i_dip]), abs=1e-12)
+    assert first.demand == pytest.approx(-mu[i_dip - 3], abs=1e-12)
     assert first.k_cut is None
-    assert results[1][1].demand == pytest.approx(0.5, abs=1e-12)
+    i_start2 = i_dip + 30
+    i_peak = int(np.argmin(mu))
+    i_release = i_peak + int(np.argmax(mu[i_peak:] > -0.03))
+    assert results[1][1].demand == pytest.approx(held_demand(mu[i_start2:i_release]), abs=1e-12)
+    assert results[1][1].demand == pytest.approx(0.4975, abs=1e-12)
 
 
 def test_end_hold_zero_ends_at_first_release() -> None:

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from service.core.ofd import OFDDesign, design_ofd
-from service.errors import FilterDesignError, UsageError
+from service.errors import FilterDesignError, InputDataError, UsageError
 
 
 def add_subparser(sub: Any) -> None:
@@ -54,7 +54,11 @@ def run(args: argparse.Namespace) -> int:
     if args.save is not None:
         from service.io.tap_cache import save_packaged
 
-        save_packaged([design], args.save)
+        try:
+            save_packaged([design], args.save)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+            raise InputDataError(f"{args.save}: cannot save the design: {detail}") from None
     return 0
 
 

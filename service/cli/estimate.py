@@ -85,7 +85,13 @@ def run(args: argparse.Namespace) -> int:
     n = 0
     with open_samples(args.samples) as fh:
         try:
+            needs_velocity = not config.estimator.velocity.reference_wheels
             for row in read_samples(fh, str(args.samples), bad):
+                if needs_velocity and row.velocity_mps is None:
+                    raise InputDataError(
+                        f"{args.samples}: no velocity_mps column, and the configuration names "
+                        "no velocity reference wheels (estimator.velocity.reference_wheels)"
+                    )
                 n += 1
                 events = est.update(row.t_s, row.wheels, row.velocity_mps)
                 for e in events or ():
@@ -111,6 +117,6 @@ def run(args: argparse.Namespace) -> int:
             f"({verdict.k_star_source}) samples={n} skipped={len(bad)} "
             f"filter restarts={sum(est.resets.values())}"
         )
-    if args.save_state and start.state_path is not None:
+    if args.save_state:
         write_state(start.state_path, est.calibration_payload())
     return 0

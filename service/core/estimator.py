@@ -31,6 +31,11 @@ from service.core.normal_force import make_load_transfer
 from service.core.road_force import brake_shares
 from service.core.slip import wheel_slip
 
+MAX_SPEED_MPS = 150.0
+"""Wheel and vehicle speeds outside [0, 150) m/s are sensor faults."""
+MAX_ACCEL_MPS2 = 15.0
+"""About 1.5 g: no road vehicle's velocity changes faster."""
+
 
 @dataclass(frozen=True)
 class Verdict:
@@ -126,6 +131,13 @@ class FrictionEstimator:
                 )
             )
         self._t_prev: float | None = None
+        self._v_prev: float | None = None
+        self._w_prev: list[float] = []
+        # Largest credible change of velocity per sample: 1.5 g of acceleration plus six
+        # standard deviations of the configured sample noise.
+        self._max_step = (
+            MAX_ACCEL_MPS2 * self._period + 6.0 * math.sqrt(dcfg.noise_variance_m2ps2)
+        )
         self._t_last: float | None = None
         self._ok = False
         self.resets: dict[str, int] = {}
@@ -139,6 +151,7 @@ class FrictionEstimator:
         self._ofd.reset()
         self._load.reset()
         self._v_delay.clear()
+        self._v_prev = None
         for ch in self.channels:
             ch.delay.clear()
             ch.tracker.abort()
@@ -159,6 +172,7 @@ class FrictionEstimator:
         """
         self.samples += 1
         t_prev = self._t_prev
+        missing = 0
         if t_prev is None:
             self._restart("start")
         else:
@@ -170,39 +184,71 @@ class FrictionEstimator:
                 self._restart("backwards" if dt < 0.0 else "bad_timestamp")
             elif dt > self._max_gap:
                 self._restart("gap")
+            else:
+                # Dropped frames: the OFD needs uniform samples, so fill them in below.
+                missing = round(dt * self._inv_period) - 1
         if not math.isfinite(t_s):
             self._t_prev = None
             self._ok = False
             return None
-        self._t_prev = t_s
-        self._t_last = t_s
 
         if self._ref_idx:
             v = 0.0
             for i in self._ref_idx:
                 w = wheel_speeds_mps[i]
-                if not (w >= 0.0 and w < 150.0):  # rejects NaN as well
-                    self._restart("bad_wheel_speed")
+                if not (w >= 0.0 and w < MAX_SPEED_MPS):  # rejects NaN as well
+                    self._reject(t_s, "bad_wheel_speed")
                     return None
                 v += w
             v *= self._ref_scale
         elif velocity_mps is None:
-            self._restart("missing_velocity")
+            self._reject(t_s, "missing_velocity")
             return None
         else:
             v = velocity_mps
-        if not (v >= 0.0 and v < 150.0):  # rejects NaN as well
-            self._restart("bad_velocity")
+        if not (v >= 0.0 and v < MAX_SPEED_MPS):  # rejects NaN as well
+            self._reject(t_s, "bad_velocity")
             return None
-
-        self._v_delay.append(v)
+        braked = []
         for ch in self.channels:
             w = wheel_speeds_mps[ch.index]
-            if not (w >= 0.0 and w < 150.0):
-                self._restart("bad_wheel_speed")
+            if not (w >= 0.0 and w < MAX_SPEED_MPS):
+                self._reject(t_s, "bad_wheel_speed")
                 return None
-            ch.delay.append(w)
+            braked.append(w)
+        v_prev = self._v_prev
+        if v_prev is not None and t_prev is not None and self._v_delay:
+            if abs(v - v_prev) > self._max_step * (missing + 1):
+                self._reject(t_s, "implausible_velocity_step")
+                return None
+            for j in range(1, missing + 1):  # linear interpolation over dropped samples
+                frac = j / (missing + 1)
+                self._step(
+                    t_prev + frac * (t_s - t_prev),
+                    v_prev + frac * (v - v_prev),
+                    [p + frac * (w - p) for p, w in zip(self._w_prev, braked, strict=True)],
+                )
+            if missing > 0:
+                self.resets["interpolated"] = self.resets.get("interpolated", 0) + missing
+        self._t_prev = t_s
+        self._t_last = t_s
+        self._v_prev = v
+        self._w_prev = braked
+        return self._step(t_s, v, braked)
 
+    def _reject(self, t_s: float, reason: str) -> None:
+        """Restart on an unusable sample; its timestamp still counts for gap detection."""
+        self._restart(reason)
+        self._t_prev = t_s
+        self._t_last = t_s
+        self._v_prev = None
+        return None
+
+    def _step(self, t_s: float, v: float, braked: list[float]) -> list[WheelEstimate] | None:
+        """One uniform-grid sample: differentiate, form (µ, s) per braked wheel, track."""
+        self._v_delay.append(v)
+        for ch, w in zip(self.channels, braked, strict=True):
+            ch.delay.append(w)
         dv = self._ofd.push(v)
         if dv is None:
             self._ok = False
@@ -213,6 +259,10 @@ class FrictionEstimator:
         accel = dv * self._inv_period
         force = self._mass * accel + self._drag * vd * vd + self._rolling  # eq. 5.2
         loads = self._load.update(force, self._period)
+        if loads[0] <= 0.0 or loads[1] <= 0.0 or loads[2] <= 0.0 or loads[3] <= 0.0:
+            # Only an implausible force lifts a wheel; no µ exists for it.
+            self._restart("implausible_load")
+            return None
         t_point = t_s - self._lag_s
         events: list[WheelEstimate] | None = None
         for ch in self.channels:

@@ -11,11 +11,15 @@ away faster than ``max_slip_rate_per_s``; nothing after that enters the fit or t
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from enum import StrEnum
 
 from service.config import ManeuverConfig, RLSConfig, Wheel
 from service.core.rls import RLSSlipSlope, SlopeEstimate
+
+RATE_WINDOW = 10
+"""Points over which the slip run-away rate is measured (0.1 s at 100 Hz)."""
 
 
 class EndReason(StrEnum):
@@ -54,8 +58,9 @@ class ManeuverTracker:
     """Segments one wheel's (t, µ, s) stream into braking maneuvers."""
 
     __slots__ = (
-        "_active", "_cut_reached", "_demand", "_k_cut", "_last_s", "_last_t", "_mcfg",
-        "_n", "_points", "_released_since", "_rls", "_t_start", "_unstable", "wheel",
+        "_active", "_cut_reached", "_demand", "_history", "_k_cut", "_last_t", "_mcfg",
+        "_mu1", "_mu2", "_n", "_points", "_released_since", "_rls", "_t_start", "_unstable",
+        "wheel",
     )
 
     def __init__(self, wheel: Wheel, maneuver: ManeuverConfig, rls: RLSConfig) -> None:
@@ -77,7 +82,13 @@ class ManeuverTracker:
         self._n = 0
         self._t_start = 0.0
         self._last_t = 0.0
-        self._last_s = 0.0
+        # Slip over the last RATE_WINDOW points: the run-away test compares across the window,
+        # because consecutive slips differ by sensor noise alone (≈ 0.01 at the thesis's σ²).
+        self._history: deque[tuple[float, float]] = deque(maxlen=RATE_WINDOW)
+        # |µ| of the two previous points: demand counts only |µ| held for three points in a
+        # row, so that one corrupt sample cannot "prove" a high friction coefficient.
+        self._mu1 = 0.0
+        self._mu2 = 0.0
         self._released_since: float | None = None
 
     @property
@@ -129,7 +140,6 @@ class ManeuverTracker:
             self._active = True
             self._t_start = t_s
             self._last_t = t_s
-            self._last_s = slip
             self._rls.reset()
         elif mu > -cfg.end_mu:
             if self._released_since is None:
@@ -140,19 +150,24 @@ class ManeuverTracker:
         else:
             self._released_since = None
 
+        history = self._history
         if not self._unstable:
-            dt = t_s - self._last_t
-            if slip < -cfg.max_slip or (
-                dt > 0.0 and (self._last_s - slip) > cfg.max_slip_rate_per_s * dt
-            ):
+            if slip < -cfg.max_slip:
                 self._unstable = True
+            elif len(history) == RATE_WINDOW:
+                t_old, s_old = history[0]
+                if (s_old - slip) > cfg.max_slip_rate_per_s * (t_s - t_old):
+                    self._unstable = True
+        history.append((t_s, slip))
         self._last_t = t_s
-        self._last_s = slip
         self._n += 1
         if not self._unstable:
             demand = -mu
-            if demand > self._demand:
-                self._demand = demand
+            held = min(demand, self._mu1, self._mu2)
+            self._mu2 = self._mu1
+            self._mu1 = demand
+            if held > self._demand:
+                self._demand = held
             if not self._cut_reached:
                 self._rls.update(mu, slip)
                 self._points.append((mu, slip))

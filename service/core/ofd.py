@@ -29,6 +29,8 @@ from service.errors import FilterDesignError
 FloatArray = npt.NDArray[np.float64]
 
 SOLVER = "CLARABEL"
+MAX_LENGTH = 1000
+"""The design builds m x m matrices; beyond this it is memory, not a differentiator."""
 
 
 def ideal_difference(length: int, delay: int) -> FloatArray:
@@ -194,7 +196,7 @@ def design_ofd(length: int, d2: float, sigma2: float, delay: int = 1) -> OFDDesi
 
 def _check_length_delay(length: int, delay: int) -> None:
     # bool is an int subclass but no length; floats such as 5.0 are rejected, not truncated.
-    if not isinstance(length, int) or isinstance(length, bool) or length < 3:
-        raise FilterDesignError(f"length must be an integer >= 3, got {length!r}")
+    if not isinstance(length, int) or isinstance(length, bool) or not 3 <= length <= MAX_LENGTH:
+        raise FilterDesignError(f"length must be an integer in [3, {MAX_LENGTH}], got {length!r}")
     if not isinstance(delay, int) or isinstance(delay, bool) or not 1 <= delay <= length - 1:
         raise FilterDesignError(f"delay must be an integer in [1, length-1], got {delay!r}")

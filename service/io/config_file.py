@@ -65,7 +65,11 @@ def parse_config(text: str, source: str = "<config>") -> Config:
     if not isinstance(data, dict):
         kind = type(data).__name__
         raise ConfigError([f"{source}:1: the top level must be a mapping, not {kind}"])
-    lines = _node_lines(node) if node is not None else {}
+    try:
+        lines = _node_lines(node) if node is not None else {}
+    except RecursionError:
+        raise ConfigError([f"{source}: invalid YAML: a recursive alias (&anchor used inside "
+                           "itself)"]) from None
     try:
         return Config.model_validate(data)
     except ValidationError as exc:

@@ -142,4 +142,11 @@ def save_packaged(designs: list[OFDDesign], path: Path) -> None:
         existing = _read_designs(path.read_text())
     for d in designs:
         existing[_design_key(d)] = d
-    path.write_text(_dump_designs(existing))
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(_dump_designs(existing))
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
