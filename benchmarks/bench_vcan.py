@@ -74,6 +74,14 @@ while True:
     if msg is not None:
         bus.send(can.Message(arbitration_id=ECHO_OUT, data=msg.data, is_extended_id=False))
 """.replace("ECHO_IN", str(ECHO_IN)).replace("ECHO_OUT", str(ECHO_OUT))
+STATS_WRAPPER = (
+    "import sys\nfrom pathlib import Path\nfrom service.daemon.loop import Daemon\n"
+    "from service.daemon.journal import configure_logging\nconfigure_logging()\n"
+    "d = Daemon(Path(sys.argv[1])); d.install_signal_handlers(); rc = d.run()\n"
+    "s = d.pipeline.processor.stats\n"
+    "print(f'@@STATS frames={s.frames} spontaneous={s.spontaneous} resyncs={s.resyncs}',"
+    " file=sys.stderr)\nsys.exit(rc)\n"
+)
 WRAPPER = (
     "import sys, time\n"
     "sys.stderr.write(f'@@START {time.time():.6f}\\n')\n"
@@ -300,6 +308,32 @@ def vm_busy() -> tuple[float, float]:
     return sum(v) - idle, sum(v)
 
 
+@dataclass
+class Usage:
+    """A process's CPU time and run-queue wait (/proc/PID/schedstat: runnable, not running)
+    and the whole VM's busy share, as deltas over a wall-clock span."""
+
+    wall: float
+    cpu: float
+    wait: float
+    vm_busy: float
+    vm_total: float
+
+    @classmethod
+    def now(cls, pid: int) -> Usage:
+        run_ns, wait_ns, _ = Path(f"/proc/{pid}/schedstat").read_text().split()
+        busy, total = vm_busy()
+        return cls(time.monotonic(), int(run_ns) / 1e9, int(wait_ns) / 1e9, busy, total)
+
+    def since(self, before: Usage) -> Usage:
+        return Usage(self.wall - before.wall, self.cpu - before.cpu, self.wait - before.wait,
+                     self.vm_busy - before.vm_busy, self.vm_total - before.vm_total)
+
+    def __str__(self) -> str:
+        return (f"CPU {self.cpu / self.wall:.0%}, run-queue wait {self.wait / self.wall:.0%}, "
+                f"VM busy {self.vm_busy / max(1.0, self.vm_total):.0%}")
+
+
 def pct(values: list[float], q: float) -> float:
     s = sorted(values)
     return s[min(len(s) - 1, max(0, round(q / 100 * (len(s) - 1))))]
@@ -325,41 +359,44 @@ def filler(channel: str, rate: float, ids: list[str], burst: int, gap_ms: float
 
 
 def calibrate_filler(channel: str, rate: float, ids: list[str]) -> tuple[int, float, float]:
-    """(burst, gap_ms, measured frames/s) giving about ``rate`` filler frames/s."""
+    """(burst, gap_ms, measured frames/s) giving about ``rate`` filler frames/s, measured on
+    the interface's counters once cangen runs (not across its start and stop)."""
     burst = 8
     gap = burst * len(ids) / rate * 1000.0
-    measured = 0.0
-    for _ in range(5):
-        before = iface_stats(channel)["rx_packets"]
-        t0 = time.monotonic()
+    best = (float("inf"), burst, gap, 0.0)
+    for _ in range(6):
         with filler(channel, rate, ids, burst, gap):
+            time.sleep(0.5)
+            before, t0 = iface_stats(channel)["rx_packets"], time.monotonic()
             time.sleep(2.0)
-        measured = (iface_stats(channel)["rx_packets"] - before) / (time.monotonic() - t0)
-        per_burst_ms = burst * len(ids) / measured * 1000.0  # what one burst really took
-        overhead = per_burst_ms - gap
-        want = burst * len(ids) / rate * 1000.0
-        if abs(measured - rate) < 0.03 * rate:
+            measured = (iface_stats(channel)["rx_packets"] - before) / (time.monotonic() - t0)
+        best = min(best, (abs(measured - rate), burst, gap, measured))
+        if abs(measured - rate) < 0.02 * rate:
             break
+        overhead = burst * len(ids) / measured * 1000.0 - gap  # what a burst took beyond -g
+        want = burst * len(ids) / rate * 1000.0
         while want - overhead < 0.2 * want and burst < 256:
             burst *= 2
             want = burst * len(ids) / rate * 1000.0
         gap = max(0.01, want - overhead)
-    return burst, gap, measured
+    return best[1], best[2], best[3]
 
 
 # --------------------------------------------------------------------------- the drive
 
 
-def simulated_frames(seconds: float) -> list[Any]:
-    """The thesis scenario (front-left braking), enough brakes to cover ``seconds``."""
+def simulated_frames(seconds: float) -> tuple[list[Any], list[tuple[float, float]]]:
+    """The thesis scenario (front-left braking), enough brakes to cover ``seconds``; and
+    (end time relative to the first frame, demand reached) of every brake."""
     from service.sim.drive import Simulator
     from service.sim.scenario import build_program
 
     program = build_program("thesis", max(1, int(seconds / 12) + 2), 7)
     frames: list[Any] = []
-    Simulator(program, 7).run(frames.append)
+    truth = Simulator(program, 7).run(frames.append)
     t0 = frames[0].timestamp
-    return [f for f in frames if f.timestamp - t0 <= seconds]
+    ends = [(m.t_end - t0, m.demand_reached) for m in truth if m.t_end - t0 <= seconds]
+    return [f for f in frames if f.timestamp - t0 <= seconds], ends
 
 
 def play(frames: list[Any], channel: str) -> tuple[int, float]:
@@ -430,18 +467,24 @@ def bench_startup(tmp: Path, cfg: Path, runs: int) -> dict[str, Any]:
 
 def spontaneous_latencies(frames: list[tuple[float, int, bool, bytes]], trigger_ids: set[int],
                           is_answer: Callable[[int, bytes, int], bool]) -> list[float]:
-    """For each trigger frame (error frame or echo request, kernel timestamp), the delay to the
-    first answer frame before the next trigger."""
+    """For each trigger frame (error frame or echo request, kernel timestamp), the delay to
+    its answer: the first answer frame after the trigger and after the previous answer (so a
+    late answer is still paired with its own trigger, not dropped)."""
+    triggers = [(ts, (can_id & 0x1FFFFFFF) if err else can_id)
+                for ts, can_id, err, _ in frames
+                if (err or can_id == ECHO_IN)
+                and ((can_id & 0x1FFFFFFF) if err else can_id) in trigger_ids]
+    answers = [(ts, can_id, data) for ts, can_id, err, data in frames if not err]
     out = []
-    pending: tuple[float, int] | None = None
-    for ts, can_id, err, data in frames:
-        key = (can_id & 0x1FFFFFFF) if err else can_id
-        if (err or can_id == ECHO_IN) and key in trigger_ids:
-            pending = (ts, key)
-            continue
-        if pending is not None and not err and is_answer(can_id, data, pending[1]):
-            out.append(ts - pending[0])
-            pending = None
+    j = 0
+    for ts, key in triggers:
+        while j < len(answers) and not (answers[j][0] >= ts
+                                        and is_answer(answers[j][1], answers[j][2], key)):
+            j += 1
+        if j == len(answers):
+            break
+        out.append(answers[j][0] - ts)
+        j += 1
     return out
 
 
@@ -524,7 +567,7 @@ def main() -> int:
 
     # 2. load ---------------------------------------------------------------------------------
     log("simulating the drive")
-    frames = simulated_frames(args.seconds)
+    frames, brake_ends = simulated_frames(args.seconds)
     # A full collection over this process's objects stalls the player and the listener for
     # tens of ms under TCG; their timing is the harness's, not the daemon's: collector off.
     gc.collect()
@@ -532,13 +575,17 @@ def main() -> int:
     mapped_rate = len(frames) / (frames[-1].timestamp - frames[0].timestamp)
     ids = [i.strip() for i in args.filler_ids.split(",") if i.strip()]
     monitor = Monitor(ch)
-    d = start_daemon([PY, "-m", "service"], cfg, tmp, "load")
+    # the daemon as ``run`` starts it (same Daemon, same logging), plus its publishing counts
+    # at exit: spontaneous frames and grid re-starts
+    d = start_daemon([PY, "-c", STATS_WRAPPER, str(cfg)], cfg, tmp, "load")
     pid = d.proc.pid
     log(f"daemon up (READY after {d.popen_to_ready:.1f} s); calibrating cangen")
     burst, gap, cal_rate = calibrate_filler(ch, args.rate - mapped_rate, ids)
     log(f"cangen: {len(ids)} x -c {burst} -g {gap:.3f} ms -> {cal_rate:.0f} frames/s; "
         f"load for {args.seconds:.0f} s")
-    time.sleep(1.0)
+    idle_cpu0, idle_t0 = proc_cpu_s(pid), time.monotonic()
+    time.sleep(10.0)
+    idle_cpu = (proc_cpu_s(pid) - idle_cpu0) / (time.monotonic() - idle_t0)
     rss: list[tuple[float, int]] = []
     stop_sampling = threading.Event()
 
@@ -548,6 +595,7 @@ def main() -> int:
             rss.append((time.monotonic() - t0, proc_rss_kib(pid)))
             stop_sampling.wait(5.0)
     before_if, before_cpu, before_vm = iface_stats(ch), proc_cpu_s(pid), vm_busy()
+    before_use = Usage.now(pid)
     w0, m0 = time.time(), time.monotonic()
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
@@ -556,6 +604,7 @@ def main() -> int:
     wall = time.monotonic() - m0
     w1 = time.time()
     after_if, after_cpu, after_vm = iface_stats(ch), proc_cpu_s(pid), vm_busy()
+    load_use = Usage.now(pid).since(before_use)
     stop_sampling.set()
     sampler.join()
     status = d.notify.wait(lambda m: m.startswith("STATUS="), 7.0, after=w1 + 0.3)
@@ -566,6 +615,9 @@ def main() -> int:
     delivered = sum(1 for f in window if f[1] in (WHEEL_ID, BRAKE_ID) and not f[2])
     rf = [f[0] for f in monitor.window(w0, w1) if f[1] == RF_ID]
     gaps = [b - a for a, b in itertools.pairwise(rf)]
+    drive_t0 = next(f[0] for f in window if f[1] in (WHEEL_ID, BRAKE_ID))
+    worst_gaps = sorted(((b - a, a - drive_t0) for a, b in itertools.pairwise(rf)),
+                        reverse=True)[:4]
     # lateness against the best-fitting 100 ms grid (spontaneous frames sit off the grid)
     resid = sorted((t - rf[0]) % 0.1 for t in rf)
     base = resid[len(resid) // 100] if resid else 0.0
@@ -590,11 +642,15 @@ def main() -> int:
         ("load", "RSS growth after 10 s warm-up",
          f"{(warm[-1] - warm[0]) / 1024:+.2f} MiB (target < 1 MB)" if len(warm) > 1 else "n/a"),
         ("load", "daemon CPU (utime+stime / wall); whole VM busy",
-         f"{cpu:.1%}; {vm:.1%}"),
+         f"{cpu:.1%}; {vm:.1%} (daemon idle, no inputs: {idle_cpu:.1%}); daemon "
+         f"run-queue wait {load_use.wait / load_use.wall:.1%}"),
         ("load", "RoadFriction frames / 100 ms cycles",
          f"{len(rf)} / {(w1 - w0) / 0.1:.0f}; largest gap {max(gaps) * 1000:.0f} ms; "
          f"lateness vs grid p50 {pct(late, 50) * 1000:.1f} ms, p99 {pct(late, 99) * 1000:.1f} "
          f"ms" if gaps else "none"),
+        ("load", "largest gaps (at s into the drive)",
+         ", ".join(f"{g * 1000:.0f} ms at {t:.1f}" for g, t in worst_gaps)
+         + "; brakes ended at " + ", ".join(f"{t:.1f} (demand {d:.2f})" for t, d in brake_ends)),
     ]
 
     # 3. latency ------------------------------------------------------------------------------
@@ -602,47 +658,62 @@ def main() -> int:
     feeder = WheelFeeder(ch)
     time.sleep(0.5)
     n_idle, n_load = args.alternations, max(1, args.alternations // 3)
+    busoff, restarted = CAN_ERR_FLAG | CAN_ERR_BUSOFF, CAN_ERR_FLAG | CAN_ERR_RESTARTED
+    err_ids = {CAN_ERR_BUSOFF, CAN_ERR_RESTARTED}
+
+    def measure(target: int, n: int, first: int, second: int, triggers: set[int],
+                answer: Callable[[int, bytes, int], bool]) -> tuple[list[float], Usage]:
+        before = Usage.now(target)
+        t0, t1 = alternate(raw, n, first, second)
+        usage = Usage.now(target).since(before)
+        return spontaneous_latencies(monitor.window(t0 - 0.005, t1), triggers, answer), usage
+
     log(f"latency: {n_idle} bus-off/restarted pairs")
-    t0, t1 = alternate(raw, n_idle, CAN_ERR_FLAG | CAN_ERR_BUSOFF,
-                       CAN_ERR_FLAG | CAN_ERR_RESTARTED)
-    lat_idle = spontaneous_latencies(monitor.window(t0 - 0.005, t1),
-                                     {CAN_ERR_BUSOFF, CAN_ERR_RESTARTED}, daemon_answer)
+    rss_before = proc_rss_kib(pid)
+    lat_idle, use_idle = measure(pid, n_idle, busoff, restarted, err_ids, daemon_answer)
+    rss_after = proc_rss_kib(pid)
     log(f"latency: {n_load} pairs under the filler load")
     with filler(ch, args.rate, ids, burst, gap):
         time.sleep(0.5)
-        t0, t1 = alternate(raw, n_load, CAN_ERR_FLAG | CAN_ERR_BUSOFF,
-                           CAN_ERR_FLAG | CAN_ERR_RESTARTED)
-    lat_load = spontaneous_latencies(monitor.window(t0 - 0.005, t1),
-                                     {CAN_ERR_BUSOFF, CAN_ERR_RESTARTED}, daemon_answer)
+        lat_load, use_load = measure(pid, n_load, busoff, restarted, err_ids, daemon_answer)
     rc = stop_daemon(d)
+    stats = re.search(r"@@STATS (.*)", "".join(d.stderr))
     log(f"daemon stopped (exit {rc}); starting the bare python-can echo")
     echo = subprocess.Popen([PY, "-c", ECHO_SCRIPT, ch], cwd=REPO, stdout=subprocess.PIPE,
                             text=True)
     assert echo.stdout is not None
     echo.stdout.readline()
     time.sleep(0.5)
-    t0, t1 = alternate(raw, n_idle, ECHO_IN, ECHO_IN)
-    echo_idle = spontaneous_latencies(monitor.window(t0 - 0.005, t1), {ECHO_IN}, echo_answer)
+    echo_idle, eu_idle = measure(echo.pid, n_idle, ECHO_IN, ECHO_IN, {ECHO_IN}, echo_answer)
     with filler(ch, args.rate, ids, burst, gap):
         time.sleep(0.5)
-        t0, t1 = alternate(raw, n_load, ECHO_IN, ECHO_IN)
-    echo_load = spontaneous_latencies(monitor.window(t0 - 0.005, t1), {ECHO_IN}, echo_answer)
+        echo_load, eu_load = measure(echo.pid, n_load, ECHO_IN, ECHO_IN, {ECHO_IN}, echo_answer)
     echo.terminate()
     echo.wait()
     feeder.close()
     raw.close()
     monitor.close()
 
-    def lat_row(name: str, v: list[float], n: int) -> tuple[str, str, str]:
+    def lat_row(name: str, v: list[float], n: int, use: Usage) -> tuple[str, str, str]:
         if not v:
             return ("latency", name, "no samples")
         return ("latency", name, f"p50 {pct(v, 50) * 1000:.2f} ms, p99 {pct(v, 99) * 1000:.2f} "
-                f"ms, max {max(v) * 1000:.2f} ms ({len(v)} of {n} samples)")
+                f"ms, max {max(v) * 1000:.2f} ms ({len(v)} of {n}); {use}")
+    filler_rate = f"{args.rate - mapped_rate:,.0f}/s"
     rows += [
-        lat_row("daemon: error frame → RoadFriction (idle bus)", lat_idle, 2 * n_idle),
-        lat_row("bare python-can echo (idle bus)", echo_idle, 2 * n_idle),
-        lat_row(f"daemon, filler {args.rate - mapped_rate:,.0f}/s", lat_load, 2 * n_load),
-        lat_row(f"bare echo, filler {args.rate - mapped_rate:,.0f}/s", echo_load, 2 * n_load),
+        lat_row("daemon: error frame → RoadFriction (idle bus)", lat_idle, 2 * n_idle, use_idle),
+        lat_row("bare python-can echo (idle bus)", echo_idle, 2 * n_idle, eu_idle),
+        lat_row(f"daemon, filler {filler_rate}", lat_load, 2 * n_load, use_load),
+        lat_row(f"bare echo, filler {filler_rate}", echo_load, 2 * n_load, eu_load),
+    ]
+    rows += [
+        ("latency", "daemon RSS over the idle-bus phase (no brakes)",
+         f"{rss_before / 1024:.1f} → {rss_after / 1024:.1f} MiB "
+         f"({(rss_after - rss_before) / 1024:+.2f}) in {use_idle.wall:.0f} s"),
+        ("all", "daemon's publishing over its life (exit " + str(rc) + ")",
+         (stats[1] if stats else "n/a")
+         + f" (spontaneous expected: {2 * (n_idle + n_load)} from the error frames + class "
+         "changes of the drive; resyncs: grid re-starts, 0 without clock jumps)"),
     ]
     if lat_idle and echo_idle:
         rows.append(("latency", "daemon p99 / echo p99 (idle; target p99 ≤ 2 ms)",

@@ -1,0 +1,110 @@
+"""Start-up: ``python -m service run`` from ``Popen`` to ``READY=1``, against the interpreter.
+
+    python benchmarks/bench_startup.py [--runs 15] [--interface virtual|socketcan]
+
+The daemon is started as systemd starts it (``run --config``, a test ``NOTIFY_SOCKET``, a
+watchdog), with cached taps and a saved calibration state (the second start onwards: the
+first start of each run writes them, and is reported separately). On a machine without CAN
+(``--interface virtual``, the default off the VM) the bus is python-can's in-process virtual
+bus, so everything but the socket is the real start-up path. Floors measured in the same run:
+``python -c pass`` and ``python -c "import can, cantools, numpy"`` (the libraries every start
+must import). Medians, since this machine is shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PY = sys.executable
+
+
+def write_config(tmp: Path, interface: str, channel: str) -> Path:
+    (tmp / "state").mkdir(exist_ok=True)
+    path = tmp / "config.yaml"
+    path.write_text(
+        "can:\n"
+        f"  bus: {{interface: {interface}, channel: {channel}}}\n"
+        "  brake: {message: BrakeStatus, switch: BrakeSwitch, pressure: BrakePressure,"
+        " abs_active: AbsActive}\n"
+        "files:\n"
+        f"  state_file: {tmp / 'state' / 'calibration.json'}\n"
+        f"  tap_cache_dir: {tmp / 'cache'}\n"
+    )
+    return path
+
+
+def to_ready(cfg: Path, tmp: Path, timeout: float = 120.0) -> float:
+    """Seconds from Popen to the READY=1 datagram; the daemon is then stopped (SIGTERM)."""
+    path = tmp / "notify.sock"
+    path.unlink(missing_ok=True)
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
+        sock.bind(str(path))
+        sock.settimeout(timeout)
+        env = dict(os.environ, NOTIFY_SOCKET=str(path), WATCHDOG_USEC="10000000")
+        t0 = time.monotonic()
+        proc = subprocess.Popen([PY, "-m", "service", "run", "--config", str(cfg)], cwd=REPO,
+                                env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            while True:
+                msg = sock.recv(4096).decode()
+                if "READY=1" in msg:
+                    took = time.monotonic() - t0
+                    break
+        except TimeoutError:
+            proc.kill()
+            raise SystemExit(f"bench_startup: no READY=1 in {timeout} s: "
+                             f"{proc.communicate()[1][-2000:]}") from None
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+        if proc.returncode != 0:
+            raise SystemExit(f"bench_startup: daemon exited {proc.returncode}: {err[-2000:]}")
+    return took
+
+
+def timed(argv: list[str]) -> float:
+    t0 = time.monotonic()
+    subprocess.run(argv, cwd=REPO, check=True, capture_output=True)
+    return time.monotonic() - t0
+
+
+def main() -> int:
+    in_vm = os.environ.get("ROADFRICTION_VM") == "1"
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=15)
+    ap.add_argument("--interface", default="socketcan" if in_vm else "virtual")
+    ap.add_argument("--channel", default="vcan0")
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_startup."))
+    cfg = write_config(tmp, args.interface, args.channel)
+    first = to_ready(cfg, tmp)  # writes the tap cache and the state file
+    ready, bare, libs = [], [], []
+    for _ in range(args.runs):
+        bare.append(timed([PY, "-c", "pass"]))
+        libs.append(timed([PY, "-c", "import can, cantools, numpy"]))
+        ready.append(to_ready(cfg, tmp))
+    cache = sorted(p.name for p in (tmp / "cache").glob("*")) if (tmp / "cache").exists() else []
+    m_ready, m_bare, m_libs = (statistics.median(v) for v in (ready, bare, libs))
+    print(f"start-up, {args.interface} bus, {args.runs} runs (medians; min-max):")
+    print(f"  first start (no tap cache, no state)   {first:.3f} s")
+    print(f"  Popen -> READY=1, cached taps + state  {m_ready:.3f} s "
+          f"({min(ready):.3f}-{max(ready):.3f}) target <= 2 s")
+    print(f"  python -c pass                         {m_bare:.3f} s")
+    print(f"  python -c 'import can, cantools, numpy' {m_libs:.3f} s")
+    print(f"  READY / library-import floor           {m_ready / m_libs:.2f}x")
+    print(f"  tap cache: {', '.join(cache) or 'none (shipped taps used)'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
