@@ -1,9 +1,11 @@
 """Offline adapter: recorded CAN logs through the daemon's own :class:`FrameProcessor`.
 
 The frames of every log are processed in order as one stream (a gap or a timestamp going back
-between files restarts the filters, as it would live). What the daemon would have published
-goes to an optional python-can writer; maneuvers, per-sample values and published frames can be
-recorded for the events file, the CSV and the report.
+between files restarts the filters, as it would live). The daemon reads one interface; a log
+may hold several channels (buses): ``channel`` selects one, and without it the mapped frames
+are tallied per channel so that the caller can warn when several buses were mixed. What the
+daemon would have published goes to an optional python-can writer; maneuvers, per-sample
+values and published frames can be recorded for the events file, the CSV and the report.
 """
 
 from __future__ import annotations
@@ -21,7 +23,15 @@ import can
 
 from service.can.encoder import FrameContent
 from service.core.estimator import ManeuverRecord, SampleTrace
-from service.io.can_log import IdFilter, LogFormatError, LogProblem, read_log
+from service.io.can_log import (
+    NO_CHANNEL,
+    ChannelFilter,
+    IdFilter,
+    LogFormatError,
+    LogProblem,
+    channel_name,
+    read_log,
+)
 from service.io.events_jsonl import EventsWriter, event_dict
 from service.io.timeseries_csv import TimeseriesWriter
 from service.processor import FrameProcessor
@@ -57,7 +67,16 @@ class Recording:
 
 @dataclass
 class ReplayResult:
-    """How the replay went."""
+    """How the replay went.
+
+    ``frames`` counts every frame read from the logs, those left out by the ID filter and the
+    channel filter included. ``mapped_by_channel``: frames of mapped IDs given to the processor,
+    per channel name (:func:`service.io.can_log.channel_name`; ``"(none)"`` for frames without
+    a channel). With ``channel`` set: ``other_channel`` counts the frames left out per channel,
+    ``channel_passed`` is non-zero when frames of the channel were read (see
+    :attr:`service.io.can_log.ChannelFilter.passed`), ``unnamed_channel`` counts the frames let
+    through because they had no channel at all.
+    """
 
     files: int = 0
     frames: int = 0
@@ -68,6 +87,21 @@ class ReplayResult:
     first_t: float | None = None
     last_t: float | None = None
     events: list[dict[str, Any]] = field(default_factory=list)
+    channel: str | None = None
+    mapped_by_channel: dict[str, int] = field(default_factory=dict)
+    other_channel: dict[str, int] = field(default_factory=dict)
+    channel_passed: int = 0
+    unnamed_channel: int = 0
+
+    @property
+    def mixed_channels(self) -> dict[str, int]:
+        """Without a channel selected: the mapped frames per channel when they came on more
+        than one named channel (several buses replayed as one), else ``{}``. Frames without a
+        channel do not make a second channel (they do not say which bus they are from)."""
+        if self.channel is not None:
+            return {}
+        named = {k: v for k, v in self.mapped_by_channel.items() if k != NO_CHANNEL}
+        return dict(self.mapped_by_channel) if len(named) > 1 else {}
 
 
 MAX_PROBLEMS_KEPT = 1000
@@ -86,6 +120,10 @@ class Replayer:
         filter_ids: read only the mapped IDs and error frames, as the daemon's kernel filter
             does (the other frames are counted, not parsed). The published frames are the same
             either way: nothing else changes the processor's state.
+        channel: read only the frames of this channel (python-can's ``Message.channel`` as
+            text; frames without a channel pass), as the daemon bound to one interface would;
+            the others are counted in the result's ``other_channel`` and otherwise unseen
+            (they neither anchor nor advance the output grid). ``None``: every channel.
     """
 
     def __init__(
@@ -99,15 +137,17 @@ class Replayer:
         realtime: bool = False,
         progress: Callable[[int, int], None] | None = None,
         filter_ids: bool = True,
+        channel: str | None = None,
     ) -> None:
         self.processor = processor
+        self.channel = channel
         self.output_log = output_log
         self.events = events
         self.timeseries = timeseries
         self.realtime = realtime
         self.progress = progress
         self.filter_ids = filter_ids
-        self.result = ReplayResult()
+        self.result = ReplayResult(channel=None if channel is None else channel_name(channel))
         est = processor.estimator
         cfg = est.config
         self.recording: Recording | None = None
@@ -194,6 +234,16 @@ class Replayer:
                 progress(n, index)
             yield msg
 
+    def _tallied(self, frames: Iterator[can.Message]) -> Iterator[can.Message]:
+        """Pass frames through, counting those of mapped IDs per channel."""
+        counts = self.result.mapped_by_channel
+        mapped = self.processor.mapped_ids
+        for msg in frames:
+            if (msg.arbitration_id, msg.is_extended_id) in mapped and not msg.is_error_frame:
+                name = channel_name(msg.channel)
+                counts[name] = counts.get(name, 0) + 1
+            yield msg
+
     def _paced(self, frames: Iterator[can.Message]) -> Iterator[can.Message]:
         """Yield frames no faster than their timestamps advance (``--realtime``); a timestamp
         going back or jumping more than a second re-anchors the pacing instead of sleeping."""
@@ -224,8 +274,9 @@ class Replayer:
             for index, path in enumerate(paths):
                 res.files += 1
                 flt = IdFilter(self.processor.mapped_ids) if self.filter_ids else None
+                cflt = ChannelFilter(self.channel) if self.channel is not None else None
                 try:
-                    frames = read_log(path, self._on_problem, flt)
+                    frames = self._tallied(read_log(path, self._on_problem, flt, cflt))
                     if self.realtime:
                         frames = self._paced(frames)
                     if progress is not None:
@@ -243,6 +294,12 @@ class Replayer:
                             skipped_t = flt.last_t
                             if skipped_t is not None and (last is None or skipped_t > last):
                                 last = skipped_t
+                        if cflt is not None:  # unseen by the processor: counted, no clock
+                            n += cflt.skipped_total
+                            res.channel_passed += cflt.passed
+                            res.unnamed_channel += cflt.unnamed
+                            for name, count in cflt.skipped.items():
+                                res.other_channel[name] = res.other_channel.get(name, 0) + count
                         if last is not None:
                             last_t = last
                 except LogFormatError as exc:

@@ -264,10 +264,12 @@ def test_an_empty_asc_file_written_by_python_can_is_still_a_log(
 def test_mixed_channels_are_one_stream(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                        clean: tuple[list[dict[str, object]], list[can.Message]]
                                        ) -> None:
-    """Documented behaviour: replay has no channel filter (the daemon reads one interface).
-    A second channel carrying the same IDs changes the result, silently apart from counts:
-    mirrored frames make every BrakeStatus a repeated counter (NOT_WITHIN_SPEC throughout);
-    another car's WheelSpeeds on can1 restart the filters on every sample (no maneuver)."""
+    """Without ``--channel`` the frames of every channel are one stream (the daemon reads one
+    interface): a second channel carrying the same IDs changes the result, and replay says so
+    in one warning line that suggests ``--channel``: mirrored frames make every BrakeStatus a
+    repeated counter (NOT_WITHIN_SPEC throughout); another car's WheelSpeeds on can1 restart
+    the filters on every sample (no maneuver). ``--channel can0`` gives the clean result
+    (tests/test_replay_channel.py)."""
     frames = list(can.LogReader(str(DRIVE)))
 
     def copy(m: can.Message, dt: float, data: bytes | None = None) -> can.Message:
@@ -279,7 +281,9 @@ def test_mixed_channels_are_one_stream(tmp_path: Path, capsys: pytest.CaptureFix
         [*frames, *(copy(m, 0.0005) for m in frames)], key=lambda m: m.timestamp))
     rc, err, out = _replay(capsys, mirrored, "--events", tmp_path / "ev1.jsonl", "--json")
     s = json.loads(out)
-    assert (rc, err) == (0, [])
+    assert rc == 0 and len(err) == 1
+    assert err[0].startswith("roadfriction: warning: mapped frames came on 2 channels")
+    assert "can0 6,000" in err[0] and "can1 6,000" in err[0] and "--channel can0" in err[0]
     assert s["dropped"] == {"counter_repeated": 2000}
     assert s["published_qualifiers"] == {"NOT_WITHIN_SPEC": 401, "NO_DATA": 1}
     assert [e["friction_class"] for e in _events(tmp_path / "ev1.jsonl")] == [
@@ -289,7 +293,7 @@ def test_mixed_channels_are_one_stream(tmp_path: Path, capsys: pytest.CaptureFix
         key=lambda m: m.timestamp))
     rc, err, out = _replay(capsys, other, "--events", tmp_path / "ev2.jsonl", "--json")
     s = json.loads(out)
-    assert (rc, err) == (0, [])
+    assert rc == 0 and len(err) == 1 and "(can0 6,000, can1 4,000)" in err[0]
     assert s["maneuvers"] == 0 and s["filter_restarts"]["implausible_velocity_step"] == 4000
     assert s["published_qualifiers"]["OK"] > 390  # the frame says OK: nothing looks wrong
 

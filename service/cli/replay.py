@@ -10,9 +10,18 @@ frames, any python-can format; ``.log`` reads with ``cantools decode`` and ``can
 Calibration: factory k* unless ``--state FILE`` names a calibration to start from, so that a
 replay is reproducible; ``--save-state FILE`` writes the calibration reached at the end.
 
+Channels: the daemon reads one interface, a log may hold several buses. ``--channel NAME``
+replays only the frames of that channel (python-can's ``Message.channel`` as text: ``can0`` in a
+candump log, ``0``/``1``… in ``.asc``/``.blf``, counted from 0); frames without a channel (``.csv``)
+are kept, with a warning. Without ``--channel`` every frame is replayed, and when mapped IDs
+arrived on more than one channel one warning line names the channels and counts and suggests
+``--channel``; the exit status stays 0. ``can.bus.channel`` of the config is not used: it names
+the daemon's interface, not a channel of the recording.
+
 Exit status: 0; 65 when a file is not a log of its format (everything before it has been
 processed and every output written); 73 when an output cannot be created or written; 78 for a
-bad configuration; 2 for usage errors. Garbled lines inside a log are reported
+bad configuration; 2 for usage errors, and when ``--channel`` matched no frame of the logs
+(after the outputs are written). Garbled lines inside a log are reported
 (``FILE:line N: reason``) and skipped; they do not change the exit status.
 """
 
@@ -28,8 +37,8 @@ from typing import Any, cast
 from can.io.generic import MessageWriter
 
 from service.cli.progress import Progress
-from service.errors import OutputError, UsageError
-from service.io.can_log import open_log_writer
+from service.errors import EX_USAGE, OutputError, UsageError
+from service.io.can_log import NO_CHANNEL, channel_name, open_log_writer
 from service.io.config_file import load_config
 from service.io.events_jsonl import EventsWriter
 from service.io.state_file import write_state
@@ -58,12 +67,23 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--state", type=Path, metavar="FILE", help="start from this calibration")
     p.add_argument("--save-state", type=Path, metavar="FILE",
                    help="write the calibration reached at the end")
+    p.add_argument("--channel", type=_channel_arg, metavar="NAME",
+                   help="replay only this channel of the logs (can0; 0, 1, ... in .asc/.blf "
+                   "as python-can numbers them); default: every channel, with a warning when "
+                   "mapped IDs come on several")
     p.add_argument("--no-filter", action="store_true",
                    help="parse every frame, not only the mapped IDs (the daemon's kernel "
                    "filter passes only those; the result is the same)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="never draw the progress line")
     p.set_defaults(func=run)
+
+
+def _channel_arg(text: str) -> str:
+    """``--channel``: a channel name as python-can gives it (no blanks, not empty)."""
+    if not text or text != text.strip() or any(c.isspace() for c in text):
+        raise argparse.ArgumentTypeError(f"not a channel name: {text!r}")
+    return channel_name(text)
 
 
 def _open_text(path: Path, what: str) -> Any:
@@ -126,6 +146,10 @@ def summary_dict(pipe: Pipeline, res: ReplayResult) -> dict[str, Any]:
         "log_problems": res.problem_count,
         "mapped_accepted": d.accepted,
         "ignored_unmapped": d.ignored,
+        "channel": res.channel,
+        "ignored_other_channel": sum(res.other_channel.values()),
+        "other_channels": dict(sorted(res.other_channel.items())),
+        "mapped_by_channel": dict(sorted(res.mapped_by_channel.items())),
         "dropped": dict(sorted(d.dropped.items())),
         "invalid_values": dict(sorted(d.invalid_values.items())),
         "counter_events": dict(sorted(d.counter_events.items())),
@@ -155,6 +179,11 @@ def print_summary(s: dict[str, Any]) -> None:
           f"{s['log_time_s']:.1f} s of log in {s['elapsed_s']:.2f} s{rate}")
     print(f"  mapped frames accepted {s['mapped_accepted']:,}, unmapped ignored "
           f"{s['ignored_unmapped']:,}, log problems {s['log_problems']:,}")
+    if s["channel"] is not None:
+        print(f"  channel {s['channel']}: other channels ignored "
+              f"{s['ignored_other_channel']:,} ({_fmt_counts(s['other_channels'])})")
+    elif len(s["mapped_by_channel"]) > 1:
+        print(f"  mapped frames by channel: {_fmt_counts(s['mapped_by_channel'])}")
     print(f"  dropped frames: {_fmt_counts(s['dropped'])}")
     print(f"  invalid values: {_fmt_counts(s['invalid_values'])}")
     if s["counter_events"] or s["error_frames"] or s["timestamp_backwards"]:
@@ -211,6 +240,7 @@ def run(args: argparse.Namespace) -> int:
             record=args.report is not None,
             realtime=args.realtime,
             filter_ids=not args.no_filter,
+            channel=args.channel,
             progress=(lambda n, i: progress.update(n, names[i])) if progress.enabled else None,
         )
         try:
@@ -226,6 +256,7 @@ def run(args: argparse.Namespace) -> int:
     hidden = res.problem_count - (len(res.problems) - len(problems)) - len(shown)
     if hidden > 0:
         print(f"roadfriction: … {hidden:,} more unreadable lines", file=sys.stderr)
+    no_match = channel_warnings(res)
     summary = summary_dict(pipe, res)
     if args.report is not None and replayer.recording is not None:
         from service.report import write_report
@@ -241,7 +272,38 @@ def run(args: argparse.Namespace) -> int:
         print_summary(summary)
         if "report" in summary:
             print(f"  report: {summary['report']}")
+    code = 0
+    if no_match is not None:
+        print(f"roadfriction: {no_match}", file=sys.stderr)
+        code = EX_USAGE
     if res.fatal is not None:
         print(f"roadfriction: {res.fatal}", file=sys.stderr)
         return res.fatal.exit_code
-    return 0
+    return code
+
+
+def channel_warnings(res: ReplayResult) -> str | None:
+    """Print the channel warnings on stderr (one line each); return the error to report at
+    the end when ``--channel`` matched no frame at all (``None`` otherwise).
+
+    * without ``--channel``, mapped frames on more than one channel: several buses were
+      replayed as one (mirrored frames look like repeated counters, one bus's values
+      interleaved with another's);
+    * with ``--channel``, frames without a channel were kept.
+    """
+    mixed = res.mixed_channels
+    if mixed:
+        busiest = max((k for k in mixed if k != NO_CHANNEL), key=lambda k: mixed[k])
+        print(f"roadfriction: warning: mapped frames came on {len(mixed)} channels and were "
+              f"replayed as one bus ({_fmt_counts(mixed)}); the daemon reads one interface: "
+              f"select one with --channel (e.g. --channel {busiest})", file=sys.stderr)
+    if res.channel is None:
+        return None
+    if res.unnamed_channel:
+        print(f"roadfriction: warning: --channel {res.channel}: {res.unnamed_channel:,} "
+              f"frames carry no channel (their log format records none) and were replayed",
+              file=sys.stderr)
+    if res.channel_passed == 0 and res.other_channel:
+        return (f"--channel {res.channel}: no frame of the logs is on that channel "
+                f"(frames per channel: {_fmt_counts(dict(sorted(res.other_channel.items())))})")
+    return None

@@ -21,6 +21,9 @@ this module only feeds it and survives its failures:
   header says (python-can stops silently at the cut) and a truncated or corrupt gzip stream are
   treated the same way.
 
+:class:`IdFilter` and :class:`ChannelFilter` let through only what the daemon's kernel filter
+and its one interface would; what they leave out is counted.
+
 Timestamps are python-can's: ``.asc`` ones are relative to the trigger block (python-can's
 ``relative_timestamp=True`` default), every other format's are absolute.
 
@@ -58,10 +61,14 @@ from service.errors import InputDataError, OutputError, UsageError
 
 __all__ = [
     "MAX_LINE_BYTES",
+    "NO_CHANNEL",
     "READ_SUFFIXES",
+    "ChannelFilter",
+    "IdFilter",
     "LogFormatError",
     "LogProblem",
     "LogWriteError",
+    "channel_name",
     "open_log_writer",
     "read_log",
 ]
@@ -113,7 +120,8 @@ class IdFilter:
 
     For candump ``.log`` files the test runs on the raw line, before python-can parses it (most
     of a full bus is skipped unparsed); for the other formats after parsing. The first message
-    of a file always passes (it anchors the output cycle of ``replay``). ``skipped`` counts
+    of a file always passes (it anchors the output cycle of ``replay``; with a
+    :class:`ChannelFilter`, the first message on its channel). ``skipped`` counts
     the frames left out and ``last_t`` is the latest timestamp among them.
     """
 
@@ -150,6 +158,60 @@ class IdFilter:
             if t is not None and (self._last_t is None or t > self._last_t):
                 self._last_t = t
         return self._last_t
+
+
+NO_CHANNEL: Final = "(none)"
+"""How :func:`channel_name` names the channel of a frame that has none."""
+
+
+def channel_name(channel: object) -> str:
+    """python-can's ``Message.channel`` as text: ``can0`` stays ``can0``, ``1`` (an ``.asc``,
+    ``.blf``, ``.trc``, ``.mf4`` or all-digit candump channel) becomes ``"1"``, ``None`` becomes
+    :data:`NO_CHANNEL`. All-digit text is read as a number (``01`` is ``1``), as python-can reads
+    an all-digit candump interface name."""
+    if channel is None:
+        return NO_CHANNEL
+    text = channel if isinstance(channel, str) else str(channel)
+    if text.isdigit():
+        return str(int(text))
+    return text
+
+
+class ChannelFilter:
+    """Reads only the frames of one channel, as the daemon's socket, bound to one interface,
+    sees only that bus.
+
+    A frame passes when :func:`channel_name` of its python-can ``channel`` equals ``channel``:
+    the interface name of a candump ``.log`` (``can0``); for ``.asc`` and ``.blf`` python-can's
+    number, counted from 0 (the file's channel 1 is ``0``); for ``.trc`` and ``.mf4`` the
+    file's bus number as it stands. A frame without a channel (python-can's ``.csv`` format has
+    no channel column) passes too — nothing says it is from another bus — and is counted in
+    ``unnamed``. ``skipped`` counts the frames left out, per channel name; ``passed`` the frames
+    handed on (to the :class:`IdFilter`, if any; candump lines it skips unparsed are not among
+    them, so use it to tell whether the channel was seen at all).
+
+    Used together with an :class:`IdFilter`, this filter applies first: the frame that always
+    passes is the file's first frame *on this channel*, so the output grid is anchored where
+    the daemon on that interface would anchor it. Candump lines of other channels are skipped
+    unparsed when an :class:`IdFilter` is used too (as lines of unmapped IDs are).
+    """
+
+    __slots__ = ("channel", "passed", "skipped", "unnamed")
+
+    def __init__(self, channel: str) -> None:
+        self.channel = channel_name(channel)
+        self.passed = 0
+        self.unnamed = 0
+        self.skipped: dict[str, int] = {}
+
+    def skip(self, name: str) -> None:
+        """Count a frame of channel ``name`` left out."""
+        self.skipped[name] = self.skipped.get(name, 0) + 1
+
+    @property
+    def skipped_total(self) -> int:
+        """Frames left out, all channels together."""
+        return sum(self.skipped.values())
 
 
 class LogFormatError(InputDataError):
@@ -189,6 +251,7 @@ def read_log(
     path: Path | str,
     on_problem: ProblemHandler | None = None,
     id_filter: IdFilter | None = None,
+    channel_filter: ChannelFilter | None = None,
 ) -> Iterator[can.Message]:
     """Stream the CAN messages of a log file, format chosen by its suffix.
 
@@ -200,7 +263,9 @@ def read_log(
     :raises InputDataError: the file cannot be opened.
     :raises LogFormatError: (while iterating) not a log of its format, or damaged binary data.
 
-    With ``id_filter``, only its IDs and error frames are yielded (see :class:`IdFilter`).
+    With ``id_filter``, only its IDs and error frames are yielded (see :class:`IdFilter`);
+    with ``channel_filter``, only the frames of its channel (see :class:`ChannelFilter`, applied
+    before the ID filter).
     """
     name = str(path)
     suffix, gz = _split_suffix(PurePath(path))
@@ -228,6 +293,7 @@ def read_log(
         session = _TextSession(name, fmt, reader_cls, stream, gz, report)
         if id_filter is not None and reader_cls is CanutilsLogReader:
             session.id_filter = id_filter  # filtered on the raw line, after probation
+            session.channel_filter = channel_filter
         messages = session.messages()
     elif suffix == ".blf":
         messages = _read_blf(name, stream, report, gz)
@@ -235,7 +301,24 @@ def read_log(
         with raw:
             empty = os.fstat(raw.fileno()).st_size == 0
         messages = _read_mf4(name, report, empty)
+    if channel_filter is not None:
+        messages = _on_channel(messages, channel_filter)
     return messages if id_filter is None else _filtered(messages, id_filter)
+
+
+def _on_channel(messages: Iterator[can.Message], flt: ChannelFilter) -> Iterator[can.Message]:
+    want = flt.channel
+    for msg in messages:
+        channel = msg.channel
+        if channel is None:
+            flt.unnamed += 1
+        elif channel != want:  # the common case (a str equal to ``want``) needs no conversion
+            name = channel_name(channel)
+            if name != want:
+                flt.skip(name)
+                continue
+        flt.passed += 1  # before the yield: the raw-line filter reads it for the next line
+        yield msg
 
 
 def _filtered(messages: Iterator[can.Message], flt: IdFilter) -> Iterator[can.Message]:
@@ -472,7 +555,8 @@ _ERROR_FLAG_DIGITS = frozenset("2367abefABEF")  # first hex digit of an ID with 
 
 class _FilteredLines(_Lines):
     """:class:`_Lines` that drops candump lines of IDs outside the session's
-    :class:`IdFilter` before python-can parses them (error frames always pass)."""
+    :class:`IdFilter` before python-can parses them (error frames always pass), and, with a
+    :class:`ChannelFilter`, lines of other channels."""
 
     __slots__ = ()
 
@@ -480,6 +564,8 @@ class _FilteredLines(_Lines):
         session = self._session
         flt = session.id_filter
         assert flt is not None
+        if session.channel_filter is not None:
+            return self._next_on_channel(flt, session.channel_filter)
         tokens = flt.tokens
         while True:
             line = _Lines.__next__(self)
@@ -491,6 +577,36 @@ class _FilteredLines(_Lines):
                     flt.skipped += 1
                     flt._last_line = line
                     continue
+            return line
+
+    def _next_on_channel(self, flt: IdFilter, cflt: ChannelFilter) -> str:
+        """:meth:`__next__` with a channel filter: ``(time) channel id#data [T|R]`` lines of
+        another channel are dropped; on the channel, the ID filter applies once a first frame
+        of the channel has passed (it anchors the output grid, filter or not). A line of any
+        other shape is left to python-can (and to :func:`_on_channel` after it)."""
+        tokens = flt.tokens
+        want = cflt.channel
+        while True:
+            line = _Lines.__next__(self)
+            h = line.find("#")
+            if h <= 0:
+                return line
+            fields = line[:h].split()
+            if len(fields) != 3:
+                return line
+            name = fields[1]
+            if name != want:
+                name = channel_name(name)
+                if name != want:
+                    cflt.skip(name)
+                    continue
+            if not cflt.passed:
+                return line
+            token = fields[2]
+            if token not in tokens and (len(token) != 8 or token[0] not in _ERROR_FLAG_DIGITS):
+                flt.skipped += 1
+                flt._last_line = line
+                continue
             return line
 
 
@@ -535,6 +651,7 @@ class _TextSession:
         self.gz = gz
         self.report = report
         self.id_filter: IdFilter | None = None
+        self.channel_filter: ChannelFilter | None = None  # raw-line part; only with id_filter
         self.lines: _Lines = _ProbationLines(stream.readline, self)
         self.reader = reader_cls(cast("TextIO", self.lines))
         self.probation = True
