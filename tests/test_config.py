@@ -42,6 +42,7 @@ def test_typo_and_out_of_range_are_both_reported_with_field_and_line(tmp_path: P
         "  differentiator:\n"
         "    lenght: 40\n"
     )
+    cfg.chmod(0o644)  # under umask 000 a world-writable file would add a warning line
     proc = check_config(cfg)
     assert proc.returncode == 78
     lines = proc.stderr.strip().splitlines()

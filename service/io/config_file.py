@@ -7,7 +7,10 @@ in one pass. Nothing here lets a traceback reach the user for bad input.
 
 from __future__ import annotations
 
+import logging
+import os
 import reprlib
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +19,8 @@ from pydantic import ValidationError
 
 from service.config import Config
 from service.errors import ConfigError
+
+log = logging.getLogger(__name__)
 
 KeyPath = tuple[str | int, ...]
 
@@ -155,10 +160,22 @@ def parse_config(text: str, source: str = "<config>") -> Config:
         raise ConfigError(problems) from None
 
 
+def _warn_if_world_writable(path: Path, st: os.stat_result) -> None:
+    """One warning for a config file every local user may change (it is still used)."""
+    if stat.S_ISREG(st.st_mode) and st.st_mode & stat.S_IWOTH:
+        log.warning("%s: writable by every user (mode %04o), so anyone can change the "
+                    "service's configuration; chmod o-w it", path, stat.S_IMODE(st.st_mode))
+
+
 def load_config(path: Path) -> Config:
-    """Read and validate a config file; raises :class:`ConfigError` naming the file."""
+    """Read and validate a config file; raises :class:`ConfigError` naming the file.
+
+    A world-writable regular file is used, with a warning (``/etc/roadfriction`` is root-owned
+    0755 and its files are meant to be 0644).
+    """
     try:
         with path.open("rb") as fh:
+            _warn_if_world_writable(path, os.fstat(fh.fileno()))
             raw = fh.read(MAX_CONFIG_BYTES + 1)  # bounded: a config named /dev/zero, say
         if len(raw) > MAX_CONFIG_BYTES:
             raise ConfigError([f"{path}: too large for a configuration file (over "

@@ -5,6 +5,12 @@ solver's version string (a different cvxpy or Clarabel can move the taps in the 
 Lookup order: the cache directory given by the configuration, then the designs shipped inside
 the package (``service/data/taps.json``, made by ``roadfriction design-filter --save``); only
 on a miss is the filter designed, and then written to the cache directory when it is writable.
+
+A cached design decides the filter the estimator runs, so a cache file is trusted only if this
+process's user (or root) owns it and nobody else may write to it, and only if its taps are the
+filter its header describes (exact on constants and ramps, with the recorded worst-case error).
+Anything else is logged, ignored and, on the next design, replaced. A directory the cache
+creates is private (0700, as the unit's ``CacheDirectoryMode=``); cache files are 0600.
 """
 
 from __future__ import annotations
@@ -12,18 +18,38 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import os
+import stat
 import tempfile
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from service.config import DifferentiatorConfig
-from service.core.ofd import OFDDesign, design_ofd, solver_version
+from service.core.ofd import (
+    OFDDesign,
+    design_ofd,
+    exactness_residual,
+    solver_version,
+    worst_case_mse,
+)
+from service.errors import FilterDesignError
 
 log = logging.getLogger(__name__)
 
 CACHE_FORMAT = 1
+
+CACHE_DIR_MODE = 0o700
+"""Mode of a cache directory created here (parents are created with the default mode)."""
+PACKAGED_FILE_MODE = 0o644
+"""``taps.json`` is package data: readable by every user, the service's included."""
+MAX_RESIDUAL = 1e-9
+"""A design must be exact on constants and ramps to this (designs hold ~1e-16)."""
+MSE_RTOL = 1e-9
+"""Relative agreement of the recorded and the recomputed worst-case MSE."""
+
+_LOAD_ERRORS = (OSError, ValueError, KeyError, TypeError, RecursionError)
 
 
 def cache_key(
@@ -42,16 +68,68 @@ def cache_key(
 
 
 def _read_designs(text: str) -> dict[str, OFDDesign]:
+    """Parse a tap file; ValueError/KeyError/TypeError/RecursionError for bad content."""
     data = json.loads(text)
     if not isinstance(data, dict) or data.get("format") != CACHE_FORMAT:
         raise ValueError(f"not a roadfriction tap cache of format {CACHE_FORMAT}")
+    designs = data["designs"]
+    if not isinstance(designs, dict):
+        raise ValueError("designs is not an object")
     out = {}
-    for key, entry in data["designs"].items():
+    for key, entry in designs.items():
         design = OFDDesign.from_json_dict(entry)
         if _design_key(design) != key:
             raise ValueError(f"entry {key} does not match its design inputs")
+        _check_consistent(key, design)
         out[key] = design
     return out
+
+
+def _check_consistent(key: str, design: OFDDesign) -> None:
+    """ValueError unless the taps are the filter the entry describes: exact on constants and
+    ramps, and with the recorded worst-case MSE and residuals (a changed tap breaks these)."""
+    try:  # length and delay in range first: the check builds length x length matrices
+        res_sum, res_ramp = exactness_residual(design.taps, design.delay)
+        mse = worst_case_mse(design.taps, design.d2, design.sigma2, design.delay)
+    except FilterDesignError as exc:
+        raise ValueError(f"entry {key}: {exc}") from None
+    if max(abs(res_sum), abs(res_ramp)) > MAX_RESIDUAL:
+        raise ValueError(f"entry {key}: taps are not exact on ramps (residuals {res_sum:.3g}, "
+                         f"{res_ramp:.3g})")
+    recorded = (design.residual_sum, design.residual_ramp)
+    if not (math.isclose(design.worst_case_mse, mse, rel_tol=MSE_RTOL)
+            and all(math.isclose(r, c, abs_tol=MAX_RESIDUAL)
+                    for r, c in zip(recorded, (res_sum, res_ramp), strict=True))):
+        raise ValueError(f"entry {key}: taps do not match the recorded figures (worst-case MSE "
+                         f"{design.worst_case_mse!r} recorded, {mse!r} from the taps)")
+
+
+def _check_trusted(st: os.stat_result) -> None:
+    """ValueError unless a cache file is a regular file owned by this user or root and not
+    writable by group or others: anyone else could otherwise choose the filter."""
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError("not a regular file")
+    uid = os.geteuid()
+    if st.st_uid not in (uid, 0):
+        raise ValueError(f"owned by uid {st.st_uid}, not by this user (uid {uid}) or root")
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise ValueError(
+            f"writable by group or others (mode {stat.S_IMODE(st.st_mode):04o}); "
+            "it must be 0600 or 0644"
+        )
+
+
+def _read_cache_file(path: Path) -> dict[str, OFDDesign]:
+    """The designs of one cache file, if it can be trusted (:func:`_check_trusted`).
+
+    The file is checked through the descriptor it is read from (no symlink followed, no wait on
+    a FIFO), so it cannot be swapped between the check and the read.
+    """
+    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    with os.fdopen(fd, "rb") as fh:
+        _check_trusted(os.fstat(fh.fileno()))
+        text = fh.read().decode("utf-8")
+    return _read_designs(text)
 
 
 def _dump_designs(designs: dict[str, OFDDesign]) -> str:
@@ -71,7 +149,7 @@ def packaged_designs() -> dict[str, OFDDesign]:
     try:
         text = resources.files("service").joinpath("data/taps.json").read_text()
         return _read_designs(text)
-    except (OSError, ValueError, KeyError, TypeError):
+    except _LOAD_ERRORS:
         return {}
 
 
@@ -91,13 +169,13 @@ class TapCache:
             cfg.delay_samples,
         )
         path = self._path(key)
-        if path is not None and path.is_file():
+        if path is not None and (path.is_file() or path.is_symlink()):
             try:
-                design = _read_designs(path.read_text()).get(key)
+                design = _read_cache_file(path).get(key)
                 if design is not None:
                     return design, "cache"
-            except (OSError, ValueError, KeyError, TypeError) as exc:
-                log.warning("ignoring unreadable tap cache file %s: %s", path, exc)
+            except _LOAD_ERRORS as exc:
+                log.warning("ignoring tap cache file %s: %s", path, exc)
         design = packaged_designs().get(key)
         if design is not None:
             return design, "package"
@@ -110,8 +188,8 @@ class TapCache:
         if path is None:
             return None
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+            path.parent.mkdir(mode=CACHE_DIR_MODE, parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)  # 0600
             with os.fdopen(fd, "w") as fh:
                 fh.write(_dump_designs({key: design}))
                 fh.flush()
@@ -145,6 +223,7 @@ def save_packaged(designs: list[OFDDesign], path: Path) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "w") as fh:
+            os.fchmod(fh.fileno(), PACKAGED_FILE_MODE)  # mkstemp's 0600 would hide it
             fh.write(_dump_designs(existing))
         os.replace(tmp, path)
     except BaseException:
