@@ -24,7 +24,9 @@ run as its baseline, so the emulation's cost shows as the ratio between them.
    speeds flowing at 100 Hz, on an idle bus and under the filler load. Latency = kernel
    timestamp of the ``RoadFriction`` frame − kernel timestamp of the error frame, both taken
    by one listening socket. Baseline: a bare python-can echo process (receive one frame, send
-   one back), measured the same way under the same conditions.
+   one back), measured the same way under the same conditions. Daemon and echo run at the
+   unit's ``Nice=-10`` (``--nice``): under emulation cangen's filler competes for the one vCPU,
+   which on a gateway is the bus hardware's work.
 
 Why cangen bursts: ``cangen -g 0.125`` (one frame, then one nanosleep) reaches only ~3,100
 frames/s under TCG, since every sleep costs ~0.2 ms more than asked; frames are therefore sent
@@ -526,6 +528,8 @@ def main() -> int:
     ap.add_argument("--filler-ids", default="1A0,2F0,555,7A0",
                     help="unmapped standard IDs for cangen (one process each)")
     ap.add_argument("--skip-startup", action="store_true")
+    ap.add_argument("--nice", type=int, default=-10,
+                    help="the daemon's nice value in the load and latency phases (the unit's)")
     args = ap.parse_args()
     ch = args.channel
     try:
@@ -568,6 +572,7 @@ def main() -> int:
     # 2. load ---------------------------------------------------------------------------------
     log("simulating the drive")
     frames, brake_ends = simulated_frames(args.seconds)
+    nice = ["nice", "-n", str(args.nice)] if args.nice else []
     # A full collection over this process's objects stalls the player and the listener for
     # tens of ms under TCG; their timing is the harness's, not the daemon's: collector off.
     gc.collect()
@@ -577,7 +582,7 @@ def main() -> int:
     monitor = Monitor(ch)
     # the daemon as ``run`` starts it (same Daemon, same logging), plus its publishing counts
     # at exit: spontaneous frames and grid re-starts
-    d = start_daemon([PY, "-c", STATS_WRAPPER, str(cfg)], cfg, tmp, "load")
+    d = start_daemon([*nice, PY, "-c", STATS_WRAPPER, str(cfg)], cfg, tmp, "load")
     pid = d.proc.pid
     log(f"daemon up (READY after {d.popen_to_ready:.1f} s); calibrating cangen")
     burst, gap, cal_rate = calibrate_filler(ch, args.rate - mapped_rate, ids)
@@ -679,7 +684,7 @@ def main() -> int:
     rc = stop_daemon(d)
     stats = re.search(r"@@STATS (.*)", "".join(d.stderr))
     log(f"daemon stopped (exit {rc}); starting the bare python-can echo")
-    echo = subprocess.Popen([PY, "-c", ECHO_SCRIPT, ch], cwd=REPO, stdout=subprocess.PIPE,
+    echo = subprocess.Popen([*nice, PY, "-c", ECHO_SCRIPT, ch], cwd=REPO, stdout=subprocess.PIPE,
                             text=True)
     assert echo.stdout is not None
     echo.stdout.readline()

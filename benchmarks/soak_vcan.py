@@ -6,8 +6,8 @@ On the host this simulates the drive (the thesis program, front-left braking, en
 fill the time) into a candump log under ``tests/vm/.cache/soak/``, then boots the test VM
 (``tests/vm/run.sh``) and runs itself there with ``--in-vm``. Inside the VM:
 
-* ``python -m service run`` (the daemon exactly as systemd starts it, under a test
-  ``NOTIFY_SOCKET``) on vcan0 with its kernel filters;
+* ``python -m service run`` (the daemon as systemd starts it: a test ``NOTIFY_SOCKET``, the
+  unit's ``Nice=-10``) on vcan0 with its kernel filters;
 * ``canplayer`` (C, keeps the log's timing under emulation) plays the drive in real time;
   ``cangen`` adds unmapped filler frames so that the total is ``--rate`` frames/s
   (8,000/s: the 1 Mbit/s ceiling);
@@ -93,7 +93,8 @@ def host_main(args: argparse.Namespace) -> int:
     env = dict(os.environ, VM_TIMEOUT=str(int(args.minutes * 60 + 1200)))
     cmd = ["bash", str(REPO / "tests" / "vm" / "run.sh"), str(REPO / ".venv" / "bin" / "python"),
            str(Path(__file__).resolve()), "--in-vm", "--drive", str(drive), "--result",
-           str(result), "--minutes", str(args.minutes), "--rate", str(args.rate)]
+           str(result), "--minutes", str(args.minutes), "--rate", str(args.rate),
+           "--nice", str(args.nice)]
     rc = subprocess.run(cmd, env=env).returncode
     if result.exists():
         log(f"result: {result}")
@@ -187,7 +188,10 @@ def vm_main(args: argparse.Namespace) -> int:
                           f"{ch},{bv.WHEEL_ID:03X}:7FF,{bv.BRAKE_ID:03X}:7FF"],
                          stdout=mapped_path.open("w"), stderr=subprocess.DEVNULL),
     ]
-    d = bv.start_daemon([bv.PY, "-m", "service"], cfg, tmp, "soak")
+    # niced as the unit runs it (Nice=-10): under emulation the filler's senders compete for
+    # the one vCPU, which on a gateway is the bus hardware's work, not the CPU's
+    d = bv.start_daemon(["nice", "-n", str(args.nice), bv.PY, "-m", "service"], cfg, tmp,
+                        "soak")
     pid = d.proc.pid
     log(f"daemon READY after {d.popen_to_ready:.1f} s; calibrating cangen")
     ids = [i.strip() for i in args.filler_ids.split(",")]
@@ -254,7 +258,8 @@ def vm_main(args: argparse.Namespace) -> int:
     cost = [(w["t_min"] * 60, w["us_per_frame"]) for w in windows]
     final_counts = status_counters(final[1]) if final else {}
     res: dict[str, Any] = {
-        "minutes": args.minutes, "wall_s": wall, "ready_s": d.popen_to_ready, "exit": rc,
+        "minutes": args.minutes, "nice": args.nice, "wall_s": wall, "ready_s": d.popen_to_ready,
+        "exit": rc,
         "player_stderr": player_err.strip()[-500:],
         "input_rate_per_s": (if1["rx_packets"] - if0["rx_packets"]) / wall,
         "filler": {"ids": ids, "burst": burst, "gap_ms": gap, "calibrated_per_s": cal},
@@ -272,6 +277,11 @@ def vm_main(args: argparse.Namespace) -> int:
         "rf_frames": len(rf), "cycles": (w1 - w0) / 0.1,
         "rf_largest_gap_ms": max(gaps) * 1000 if gaps else None,
         "rf_gaps_over_150ms": sum(1 for g in gaps if g > 0.15),
+        "rf_gap_histogram_ms": {f"<={edge}": sum(1 for g in gaps if lo < g * 1000 <= edge)
+                                for lo, edge in ((0, 110), (110, 150), (150, 200), (200, 300),
+                                                 (300, 500), (500, 1e9))},
+        "rf_worst_gaps": sorted(((round(g * 1000, 1), round(a[0] - w0, 2))
+                                 for g, a in zip(gaps, rf, strict=False)), reverse=True)[:20],
         "rf_check": check_rf(rf),
         "samples": samples,
     }
@@ -302,6 +312,7 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=8000.0, help="total input frames/s (8000)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--channel", default="vcan0")
+    ap.add_argument("--nice", type=int, default=-10, help="the daemon's nice value (the unit's)")
     ap.add_argument("--filler-ids", default="1A0,2F0,555,7A0")
     ap.add_argument("--in-vm", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--drive", help=argparse.SUPPRESS)
