@@ -43,7 +43,13 @@ def write_config(tmp: Path, interface: str, channel: str) -> Path:
     return path
 
 
-def to_ready(cfg: Path, tmp: Path, timeout: float = 120.0) -> float:
+NO_ASAMMDF = ("import sys; sys.modules['asammdf'] = None\n"
+              "from service.cli import main; sys.exit(main(sys.argv[1:]))")
+"""The daemon as on a gateway installed without the ``mf4`` extra: python-can imports asammdf
+(and pandas) at ``import can`` whenever it is installed, which the development venv has."""
+
+
+def to_ready(cfg: Path, tmp: Path, timeout: float = 120.0, no_asammdf: bool = False) -> float:
     """Seconds from Popen to the READY=1 datagram; the daemon is then stopped (SIGTERM)."""
     path = tmp / "notify.sock"
     path.unlink(missing_ok=True)
@@ -52,7 +58,8 @@ def to_ready(cfg: Path, tmp: Path, timeout: float = 120.0) -> float:
         sock.settimeout(timeout)
         env = dict(os.environ, NOTIFY_SOCKET=str(path), WATCHDOG_USEC="10000000")
         t0 = time.monotonic()
-        proc = subprocess.Popen([PY, "-m", "service", "run", "--config", str(cfg)], cwd=REPO,
+        argv = [PY, "-c", NO_ASAMMDF] if no_asammdf else [PY, "-m", "service"]
+        proc = subprocess.Popen([*argv, "run", "--config", str(cfg)], cwd=REPO,
                                 env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE, text=True)
         try:
@@ -88,17 +95,20 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="bench_startup."))
     cfg = write_config(tmp, args.interface, args.channel)
     first = to_ready(cfg, tmp)  # writes the tap cache and the state file
-    ready, bare, libs = [], [], []
+    ready, lean, bare, libs = [], [], [], []
     for _ in range(args.runs):
         bare.append(timed([PY, "-c", "pass"]))
         libs.append(timed([PY, "-c", "import can, cantools, numpy"]))
         ready.append(to_ready(cfg, tmp))
+        lean.append(to_ready(cfg, tmp, no_asammdf=True))
     cache = sorted(p.name for p in (tmp / "cache").glob("*")) if (tmp / "cache").exists() else []
-    m_ready, m_bare, m_libs = (statistics.median(v) for v in (ready, bare, libs))
+    m_ready, m_lean, m_bare, m_libs = (statistics.median(v) for v in (ready, lean, bare, libs))
     print(f"start-up, {args.interface} bus, {args.runs} runs (medians; min-max):")
     print(f"  first start (no tap cache, no state)   {first:.3f} s")
     print(f"  Popen -> READY=1, cached taps + state  {m_ready:.3f} s "
           f"({min(ready):.3f}-{max(ready):.3f}) target <= 2 s")
+    print(f"  same, without asammdf (a gateway install) {m_lean:.3f} s "
+          f"({min(lean):.3f}-{max(lean):.3f})")
     print(f"  python -c pass                         {m_bare:.3f} s")
     print(f"  python -c 'import can, cantools, numpy' {m_libs:.3f} s")
     print(f"  READY / library-import floor           {m_ready / m_libs:.2f}x")
