@@ -12,10 +12,17 @@ real :func:`~service.io.state_file.load_state`.
 How: the parent ``os.fork()``\\ s a child that calls the real ``write_state`` in a loop on the
 real calibration payload the daemon writes (a full ten-maneuver buffer from a simulated drive
 through the daemon's pipeline, ~155 kB on disk), with a version counter added to the payload.
-Before each write the child stores the version it is writing in a shared anonymous ``mmap``,
-after it the version it completed. The parent sends SIGKILL after a seeded random delay (scaled
-to the measured duration of a child's first write, so that kills land in the encoding, around
-``fsync`` and around ``os.replace``), reaps the child and checks:
+Before each write the child reports the version it is writing on a pipe, after it the version
+it completed (a pipe, not shared memory: on the development VM a shared anonymous ``mmap``
+page read back as zeros where the parent had written before the fork, twice in 6,000 kills,
+whatever the cause; a pipe's records are kernel-buffered and written whole or not at all).
+The parent sends SIGKILL at a seeded random moment, reaps the child and checks the file. Of
+the kills (``AIMED_SHARE``), 40 % come a uniform delay after the
+fork, anywhere from the clean-up and the encoding (most of a write's time) into the second
+write; 60 % are aimed at the file operations, which take about a millisecond on a fast disk:
+the parent waits on inotify for the child's temporary file to appear (or to be renamed away)
+and kills a seeded fraction of the measured creation-to-rename time later, so that they land
+in the write, the ``fsync``, around ``os.replace`` and in the directory ``fsync``. The checks:
 
 * the file loads without a warning and without being quarantined (``*.corrupt-N``), i.e. it
   is complete and its checksum is valid;
@@ -25,14 +32,15 @@ to the measured duration of a child's first write, so that kills land in the enc
   and renaming its temporary file) are ignored by the loader, and do not accumulate: a write
   removes those whose writer is gone, so at most one is ever present.
 
-Where each kill landed is told from what it left: the shared counters say whether the child was
-inside ``write_state``; a temporary file of its own means between ``mkstemp`` and
+Where each kill landed is told from what it left: the reports say whether the child was inside
+``write_state``; a temporary file of its own means between ``mkstemp`` and
 ``os.replace``; the new version in place while the child had not returned means after the
 rename (the directory ``fsync``).
 
 The campaign is the one ``tests/test_state_crash.py`` runs (1,000 kills by default there); a
-violation is listed with its kill number, and ``--seed`` reproduces the delays (the landing
-points also depend on the machine's timing, which is what the scaling absorbs).
+violation is listed with its kill number. ``--seed`` reproduces the sequence of choices and
+delays; where exactly they land also depends on the machine's timing, which the measured
+first write and the inotify events absorb. Linux only (fork, flock, inotify).
 """
 
 from __future__ import annotations
@@ -41,7 +49,6 @@ import argparse
 import contextlib
 import ctypes
 import json
-import mmap
 import os
 import random
 import re
@@ -66,9 +73,6 @@ from service.io.state_file import load_state, write_state  # noqa: E402
 
 STATE_NAME = "calibration.json"
 CONFIG = REPO / "config.yaml"
-_SLOTS = struct.Struct("qqd")  # completed version, version being written (0: none), t_done
-_COMPLETED, _WRITING, _T_DONE = 0, 8, 16  # their offsets, written one at a time by the child
-_Q, _D = struct.Struct("q"), struct.Struct("d")
 
 
 def stray_pattern(name: str = STATE_NAME) -> re.Pattern[str]:
@@ -130,7 +134,7 @@ def real_calibration_payload(seed: int = 3) -> dict[str, Any]:
 def real_calibration_payload_lean(seed: int = 3) -> dict[str, Any]:
     """:func:`real_calibration_payload` computed in a forked child and handed back as JSON, so
     that this process does not import the simulator's and the estimator's stack: every kill
-    forks this process, and a lean one forks, faults and exits in a fraction of the time."""
+    forks this process, and a lean one forks and exits faster (here ~1.5 ms instead of ~4)."""
     read_fd, write_fd = os.pipe()
     pid = os.fork()
     if pid == 0:  # pragma: no cover - the child
@@ -172,7 +176,7 @@ class CampaignResult:
     first_write_ms: float = 0.0      # write_state returned after the fork
     aimed: int = 0                   # kills aimed at the file operations
     aim_missed: int = 0              # ... whose temporary file was not seen in time
-    between_writes: int = 0          # the child was not inside write_state
+    between_writes: int = 0          # the child was not inside write_state (or not started)
     mid_write: int = 0               # the child was inside write_state
     before_temp: int = 0             # ... before its temp file existed (clean-up, encoding)
     temp_not_renamed: int = 0        # ... its temp file existed: mkstemp .. os.replace
@@ -189,6 +193,7 @@ class CampaignResult:
     strays_max: int = 0              # most present at once
     strays_left: int = 0             # present after the last kill
     strays_after_clean_write: int = 0  # present after one more (unkilled) write
+    file_bytes: int = 0              # size of the state file
     wall_s: float = 0.0
     violations: list[str] = field(default_factory=list)
 
@@ -200,13 +205,14 @@ class CampaignResult:
     def summary(self) -> str:
         """One line of the figures."""
         return (
-            f"kills {self.kills} (seed {self.seed}; a forked writer's first write: temp file "
+            f"kills {self.kills} (seed {self.seed}, {self.file_bytes / 1000:.0f} kB state file; "
+            f"a forked writer's first write: temp file "
             f"created {self.temp_created_ms:.1f} ms after the fork, renamed "
             f"{self.temp_renamed_ms:.2f} ms later, done at {self.first_write_ms:.1f} ms; "
             f"{self.aimed} kills aimed at the file operations, {self.aim_missed} missed): "
             f"mid-write {self.mid_write} [before temp file {self.before_temp}, "
             f"temp file not yet renamed {self.temp_not_renamed}, after rename "
-            f"{self.after_rename}], between writes {self.between_writes}; file held old "
+            f"{self.after_rename}], outside write_state {self.between_writes}; file held old "
             f"{self.old_version}, new {self.new_version}, missing {self.missing}; torn/"
             f"unloadable {self.torn}, quarantined {self.quarantined}, unexpected exits "
             f"{self.unexpected_exits}; writes completed {self.writes_completed} (kills after a "
@@ -217,29 +223,54 @@ class CampaignResult:
         )
 
 
-def _child(path: Path, payload: dict[str, Any], shm: mmap.mmap, version: int) -> None:
+def _child(path: Path, payload: dict[str, Any], report_fd: int, version: int) -> None:
     """Write versions ``version``, ``version + 1``, ... until killed; never returns.
 
-    The slots are updated around each call so that the parent knows, after the kill, which
-    versions the file may hold: before the call the version being written, after it the
-    completed one (then "none being written")."""
+    Each call is reported on ``report_fd`` so that the parent knows, after the kill, which
+    versions the file may hold: ``W<v>`` before it (writing v), ``C<v> <monotonic time>`` after
+    it (v completed). Each record is one ``write`` of less than PIPE_BUF bytes: atomic, so a
+    kill leaves it whole or absent."""
     try:
         while True:
-            _Q.pack_into(shm, _WRITING, version)
+            os.write(report_fd, b"W%d\n" % version)
             write_state(path, versioned(payload, version))
-            _Q.pack_into(shm, _COMPLETED, version)
-            _D.pack_into(shm, _T_DONE, time.monotonic())
-            _Q.pack_into(shm, _WRITING, 0)
+            os.write(report_fd, b"C%d %r\n" % (version, time.monotonic()))
             version += 1
     finally:  # any way out of the loop (an exception) is exit 1: never back into the caller
         os._exit(1)
 
 
-def _fork_writer(path: Path, payload: dict[str, Any], shm: mmap.mmap, version: int) -> int:
+@dataclass(frozen=True)
+class Report:
+    """What a killed writer reported: the newest version it completed (if none, the one before
+    its first) and the one it was writing when killed (0: none)."""
+
+    completed: int
+    writing: int
+
+
+def _fork_writer(path: Path, payload: dict[str, Any], version: int) -> tuple[int, int]:
+    """Fork a writer starting at ``version``; returns its pid and the read end of its reports."""
+    read_fd, write_fd = os.pipe()
     pid = os.fork()
     if pid == 0:  # pragma: no cover - the child
-        _child(path, payload, shm, version)
-    return pid
+        os.close(read_fd)
+        _child(path, payload, write_fd, version)
+    os.close(write_fd)
+    return pid, read_fd
+
+
+def _collect(read_fd: int, start: int) -> Report:
+    """Read a dead writer's reports to the end (the pipe keeps them) and close it."""
+    with os.fdopen(read_fd, "rb") as inp:
+        lines = inp.read().splitlines()
+    completed, writing = start - 1, 0
+    for line in lines:
+        if line.startswith(b"W"):
+            writing = int(line[1:])
+        elif line.startswith(b"C"):
+            completed, writing = int(line[1:].split()[0]), 0
+    return Report(completed, writing)
 
 
 def _kill(pid: int) -> int:
@@ -258,7 +289,7 @@ class DirWatch:
 
     IN_CREATE = 0x100
     IN_MOVED_FROM = 0x40
-    _EVENT = struct.Struct("iIII")
+    _EVENT = struct.Struct("iIII")  # struct inotify_event, then the name
 
     def __init__(self, directory: Path, name: str = STATE_NAME) -> None:
         self.pattern = stray_pattern(name)
@@ -331,34 +362,32 @@ def measure_first_write(directory: Path, payload: dict[str, Any], runs: int = 7)
     scratch = directory / ".first-write"
     scratch.mkdir()
     watch = DirWatch(scratch)
-    shm = mmap.mmap(-1, _SLOTS.size)
     creates, renames, dones = [], [], []
     try:
         for _ in range(runs):
-            _SLOTS.pack_into(shm, 0, 0, 0, 0.0)
             watch.drain()
             t0 = time.monotonic()
-            pid = os.fork()
-            if pid == 0:  # pragma: no cover - the child
-                try:
-                    write_state(scratch / STATE_NAME, versioned(payload, 1))
-                    _D.pack_into(shm, _T_DONE, time.monotonic())
-                    time.sleep(60.0)
-                finally:
-                    os._exit(1)
-            created = watch.wait(DirWatch.IN_CREATE, 10.0)
-            renamed = watch.wait(DirWatch.IN_MOVED_FROM, 10.0)
-            deadline = time.monotonic() + 10.0
-            while not _D.unpack_from(shm, _T_DONE)[0] and time.monotonic() < deadline:
-                time.sleep(0.001)
-            done = _D.unpack_from(shm, _T_DONE)[0]
-            _kill(pid)
-            if created is not None and renamed is not None and done:
+            pid, read_fd = _fork_writer(scratch / STATE_NAME, payload, 1)
+            first_done = None
+            try:
+                created = watch.wait(DirWatch.IN_CREATE, 10.0)
+                renamed = watch.wait(DirWatch.IN_MOVED_FROM, 10.0)
+                deadline, reports = time.monotonic() + 10.0, b""
+                while first_done is None and time.monotonic() < deadline:
+                    if select.select([read_fd], [], [], max(0.0, deadline - time.monotonic()))[0]:
+                        reports += os.read(read_fd, 4096)
+                    done = [ln for ln in reports.split(b"\n") if ln.startswith(b"C")]
+                    first_done = float(done[0].split()[1]) if done else None
+            finally:
+                _kill(pid)
+                os.close(read_fd)
+            if created is not None and renamed is not None and first_done is not None:
                 creates.append(created - t0)
                 renames.append(renamed - created)
-                dones.append(done - t0)
+                dones.append(first_done - t0)
+            for name in os.listdir(scratch):
+                os.unlink(scratch / name)
     finally:
-        shm.close()
         watch.close()
         shutil.rmtree(scratch)
     if not dones:
@@ -398,7 +427,6 @@ def run_campaign(
     res.first_write_ms = first.done_s * 1e3
     rng = random.Random(seed)
     watch = DirWatch(directory)
-    shm = mmap.mmap(-1, _SLOTS.size)
     completed = 0       # newest version any child completed (0: none yet)
     in_place = 0        # the version the file held after the previous kill
 
@@ -409,35 +437,37 @@ def run_campaign(
     try:
         for _ in range(kills):
             before = strays(directory)
-            _SLOTS.pack_into(shm, 0, completed, 0, 0.0)
             # Two draws per kill whatever happens, so that the sequence depends on the seed only.
             aimed = rng.random() < AIMED_SHARE
             u = rng.random()
             watch.drain()
             forked = time.monotonic()
-            pid = _fork_writer(path, payload, shm, completed + 1)
-            if aimed:
-                # Two thirds from the temporary file's creation to 1.5 times its usual time to
-                # the rename (writing, fsync, os.replace); one third from the rename to half
-                # that time after it (the directory fsync, the return, the next write). The
-                # waits are spun: time.sleep's wake-up latency is of the order of the window.
-                res.aimed += 1
-                timeout = 3.0 * first.done_s + 1.0
-                created = watch.wait(DirWatch.IN_CREATE, timeout)
-                if u < 2.0 / 3.0:
-                    start_at, extra = created, 1.5 * first.rename_s * u * 1.5
-                else:
-                    renamed = watch.wait(DirWatch.IN_MOVED_FROM, timeout)
-                    start_at, extra = renamed, 0.5 * first.rename_s * (u - 2.0 / 3.0) * 3.0
-                if start_at is None:
-                    res.aim_missed += 1
-                    start_at = time.monotonic()
-                _spin_until(start_at + extra)
-            else:  # anywhere from the fork into the second write
-                time.sleep(max(0.0, forked + u * 1.3 * first.done_s - time.monotonic()))
-            status = _kill(pid)
+            pid, read_fd = _fork_writer(path, payload, completed + 1)
+            try:
+                if aimed:
+                    # Two thirds from the temporary file's creation to 1.5 times its usual time to
+                    # the rename (writing, fsync, os.replace); one third from the rename to half
+                    # that time after it (the directory fsync, the return, the next write). The
+                    # waits are spun: time.sleep's wake-up latency is of the order of the window.
+                    res.aimed += 1
+                    timeout = 3.0 * first.done_s + 1.0
+                    created = watch.wait(DirWatch.IN_CREATE, timeout)
+                    if u < 2.0 / 3.0:
+                        start_at, extra = created, 1.5 * first.rename_s * u * 1.5
+                    else:
+                        renamed = watch.wait(DirWatch.IN_MOVED_FROM, timeout)
+                        start_at, extra = renamed, 0.5 * first.rename_s * (u - 2.0 / 3.0) * 3.0
+                    if start_at is None:
+                        res.aim_missed += 1
+                        start_at = time.monotonic()
+                    _spin_until(start_at + extra)
+                else:  # anywhere from the fork into the second write
+                    time.sleep(max(0.0, forked + u * 1.3 * first.done_s - time.monotonic()))
+            finally:  # whatever happens here, the child does not outlive its kill
+                status = _kill(pid)
             res.kills += 1
-            done, writing, _ = _SLOTS.unpack_from(shm, 0)
+            report = _collect(read_fd, completed + 1)
+            done, writing = report.completed, report.writing
             res.writes_completed += done - completed
             res.after_a_write += done > completed
             if not (os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGKILL):
@@ -494,11 +524,11 @@ def run_campaign(
         res.strays_left = len(strays(directory))
         write_state(path, versioned(payload, completed + 1))  # one write nobody kills
         res.strays_after_clean_write = len(strays(directory))
+        res.file_bytes = path.stat().st_size
         corrupt = sorted(p.name for p in directory.glob(f"{STATE_NAME}.corrupt-*"))
         if corrupt:
             violation(f"quarantined files exist: {corrupt}")
     finally:
-        shm.close()
         watch.close()
     res.wall_s = time.monotonic() - start
     return res
@@ -523,10 +553,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         payload = real_calibration_payload_lean()
     payload_s = time.monotonic() - t0
-    size = len(json.dumps(versioned(payload, 1), indent=2)) + 1
     print(f"payload: real calibration of {len(payload)} wheel(s), "
-          f"{sum(len(v['maneuvers']) for v in payload.values())} buffered maneuvers, "
-          f"~{size / 1000:.0f} kB on disk (in {payload_s:.1f} s)", file=sys.stderr)
+          f"{sum(len(v['maneuvers']) for v in payload.values())} buffered maneuvers "
+          f"(in {payload_s:.1f} s)", file=sys.stderr)
 
     def progress(n: int, res: CampaignResult) -> None:
         if n % 1000 == 0:

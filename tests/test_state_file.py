@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import fcntl
 import hashlib
 import json
 import os
@@ -163,6 +164,41 @@ def test_directory_sync_failure_is_reported_but_new_version_complete(
         write_state(path, {"v": "new"})
     monkeypatch.undo()
     assert load_state(path).payload == {"v": "new"}
+    assert _names(tmp_path) == ["state.json"]
+
+
+def test_stale_temporaries_of_dead_writers_are_removed(tmp_path: Path) -> None:
+    """Regression: every writer killed between creating and renaming its temporary file left
+    it for good (311 and 416 of 1,000 kills in two runs of benchmarks/kill_state_writes.py,
+    ~155 kB each). A dead writer's file is unlocked, its lock died with it, like these."""
+    path = tmp_path / "state.json"
+    stale = [".state.json.abcd1234.tmp", ".state.json.x_9z0000.tmp"]
+    others = [
+        "state.json.corrupt-1",         # kept for inspection
+        ".other.json.abcd1234.tmp",     # another target's
+        ".state.json.bak.abcd1234.tmp", # the target state.json.bak's
+        ".state.json.ABCD1234.tmp",     # not a name mkstemp makes
+        ".state.json.abcd1234.tmp.keep",
+    ]
+    for name in stale + others:
+        (tmp_path / name).write_bytes(b"x" * 1000)
+    write_state(path, PAYLOAD)
+    assert _names(tmp_path) == sorted(["state.json", *others])
+    assert load_state(path).payload == PAYLOAD
+
+
+def test_temporary_file_of_a_live_writer_is_kept(tmp_path: Path) -> None:
+    """A writer holds an flock on its temporary file until the rename: another writer's
+    clean-up must not delete it from under it (an flock held through another open file
+    description conflicts even within one process)."""
+    path = tmp_path / "state.json"
+    live = tmp_path / ".state.json.live0000.tmp"
+    live.write_bytes(b"being written")
+    with live.open("rb") as held:
+        fcntl.flock(held.fileno(), fcntl.LOCK_EX)
+        write_state(path, PAYLOAD)
+        assert live.exists()
+    write_state(path, PAYLOAD)  # its writer is gone now
     assert _names(tmp_path) == ["state.json"]
 
 
@@ -360,4 +396,6 @@ def test_sigkill_during_writes_leaves_a_complete_version(tmp_path: Path) -> None
         assert result.warning is None, f"{context}: {result.warning}"
         assert result.quarantined is None, context
         assert result.payload == a or result.payload == b, context
+        strays = [n for n in os.listdir(tmp_path) if n.endswith(".tmp")]
+        assert len(strays) <= 1, f"{context}: stray temp files pile up: {strays}"
     assert time.monotonic() - start < 15

@@ -15,6 +15,7 @@ passes a scaled clock and timestamp map instead.
 
 from __future__ import annotations
 
+import errno
 import gc
 import logging
 import signal
@@ -56,6 +57,7 @@ class LoopStats:
     consecutive_errors: int = 0
     state_saves: int = 0
     state_save_failures: int = 0
+    state_save_error: str | None = None  # why the last save failed (errno name); None: saved
     reloads: int = 0
     reload_failures: int = 0
 
@@ -255,15 +257,27 @@ class Daemon:
             self._writer.start()
 
     def _write_state(self, path: Path, payload: dict[str, Any]) -> None:
+        """One save. A failure (full disk, read-only directory, ...) never stops the loop: it
+        is retried every STATE_SAVE_MIN_INTERVAL_S, logged once per reason (not per retry, and
+        again after a recovery), and shown in STATUS= until a save succeeds; the next STATUS=
+        goes out on the next pass instead of up to STATUS_EVERY_S later."""
         try:
             write_state(path, payload)
         except (RoadFrictionError, OSError) as exc:
             self.stats.state_save_failures += 1
             self._state_dirty = True  # retried after STATE_SAVE_MIN_INTERVAL_S
-            if self.stats.state_save_failures <= 3:
-                log.warning("calibration not saved (%s); running on", exc)
+            reason = _save_failure_reason(exc)
+            if reason != self.stats.state_save_error:
+                log.warning("calibration not saved (%s); running on, retrying every %g s",
+                            exc, STATE_SAVE_MIN_INTERVAL_S)
+                self.stats.state_save_error = reason
+                self._last_status = -1e18
         else:
             self.stats.state_saves += 1
+            if self.stats.state_save_error is not None:
+                log.info("calibration saved to %s again", path)
+                self.stats.state_save_error = None
+                self._last_status = -1e18
 
     def _do_reload(self) -> None:
         self.notifier.reloading()
@@ -305,7 +319,18 @@ class Daemon:
             f"dropped {dropped}; class {verdict.friction_class.name} ({q}); "
             f"k* {verdict.k_star:.1f} ({verdict.k_star_source}); "
             f"published {self.stats.published}, send drops {self.bus.stats.send_dropped}"
+            + (f"; state NOT SAVED ({self.stats.state_save_error})"
+               if self.stats.state_save_error is not None else "")
         )
+
+
+def _save_failure_reason(exc: BaseException) -> str:
+    """Short reason for STATUS=: the errno name of the OSError behind a failed save (ENOSPC,
+    EROFS, EACCES, ...), else the exception's class name."""
+    cause = exc if isinstance(exc, OSError) else exc.__cause__
+    if isinstance(cause, OSError) and cause.errno is not None:
+        return errno.errorcode.get(cause.errno, f"errno {cause.errno}")
+    return type(exc).__name__
 
 
 def _freeze_long_lived_objects() -> None:

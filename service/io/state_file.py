@@ -31,6 +31,18 @@ mixture. Finally the directory is ``fsync``\\ ed so that the rename itself is du
 old version or the complete new one; at worst a stray temporary file remains next to it, which
 is ignored. The same directory is required because a rename across file systems is not atomic.
 
+Stray temporary files do not accumulate: a writer holds an exclusive ``flock`` on its temporary
+file from creation until the rename, and every :func:`write_state` first deletes the
+``.<name>.XXXXXXXX.tmp`` siblings it can lock, i.e. those whose writer is gone (the kernel drops
+a dead process's locks, SIGKILL included). Without that, every writer killed between creating
+and renaming its file left it behind for good (311 and 416 of 1,000 kills in two runs of
+``benchmarks/kill_state_writes.py``, ~155 kB each for a full calibration buffer), until the
+state directory filled up and no save succeeded any more. A temporary file of a live writer
+(another process saving the same state) is left alone; only in the microseconds between its
+``mkstemp`` and its ``flock`` could another writer's clean-up take it, and then that write
+fails cleanly (:class:`~service.errors.StateError`, the target untouched). Where ``flock`` is
+not supported, nothing is deleted.
+
 Loading is the other half of the argument: anything that is not a complete, checksum-valid
 document of our kind and version (a file from a non-atomic writer, disk corruption, hand edits,
 a newer program version) is reported in a one-line warning and moved aside to
@@ -41,9 +53,11 @@ a newer program version) is reported in a one-line warning and moved aside to
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import json
 import os
+import re
 import reprlib
 import tempfile
 from dataclasses import dataclass
@@ -135,28 +149,84 @@ def _fsync_directory(directory: Path) -> None:
         os.close(fd)
 
 
+def _temporary_pattern(name: str) -> re.Pattern[str]:
+    """Names ``tempfile.mkstemp`` gives :func:`write_state`'s temporary files of ``name``:
+    ``.<name>.`` + 8 characters of ``[a-z0-9_]`` + ``.tmp`` (not those of another target)."""
+    return re.compile(rf"\.{re.escape(name)}\.[a-z0-9_]{{8}}\.tmp")
+
+
+def remove_stale_temporaries(path: Path) -> int:
+    """Delete the temporary files of ``path`` that writers which died left behind; returns how
+    many. Best effort: nothing here may make a write fail, so errors (a read-only directory,
+    files vanishing) only mean that a file stays.
+
+    A file is stale when an exclusive ``flock`` on it succeeds: a live :func:`write_state`
+    holds one until its rename, and the kernel releases a process's locks when it dies. The
+    identity check after locking guards against the name having been renamed away (onto the
+    target, by its writer) or reused in between.
+    """
+    path = Path(path)
+    pattern = _temporary_pattern(path.name)
+    try:
+        with os.scandir(path.parent) as entries:
+            candidates = [e.path for e in entries if pattern.fullmatch(e.name)]
+    except OSError:
+        return 0
+    removed = 0
+    for name in candidates:
+        try:
+            fd = os.open(name, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # fails while its writer lives
+            opened, current = os.fstat(fd), os.stat(name, follow_symlinks=False)
+            if (opened.st_dev, opened.st_ino) == (current.st_dev, current.st_ino):
+                os.unlink(name)
+                removed += 1
+        except OSError:
+            pass  # locked by a live writer, locks unsupported, gone, read-only: leave it
+        finally:
+            os.close(fd)
+    return removed
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
 def write_state(path: Path, payload: dict[str, Any]) -> None:
     """Atomically replace ``path`` with a state document holding ``payload`` (mode 0o600).
 
     Raises :class:`~service.errors.StateError` (chained to the cause) if the payload is not
     JSON-serialisable or any file operation fails; the target is then either untouched or, if
     only the final directory ``fsync`` failed, already holds the complete new version. No
-    temporary file is left behind.
+    temporary file is left behind, and those of writers that were killed are removed first
+    (:func:`remove_stale_temporaries`; on a full disk that is space the write may need).
     """
     path = Path(path)
     data = _encode(path, payload)  # before touching the disk: a bad payload changes nothing
     directory = path.parent
+    remove_stale_temporaries(path)
     tmp_name: str | None = None
     replaced = False
     try:
         fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-        with os.fdopen(fd, "wb") as tmp:
-            os.fchmod(tmp.fileno(), FILE_MODE)  # mkstemp uses 0o600 already; be explicit
-            tmp.write(data)
-            tmp.flush()
-            os.fsync(tmp.fileno())
-        os.replace(tmp_name, path)
-        replaced = True  # the temporary name no longer exists
+        try:
+            # Held until the file is renamed (closing drops it): tells remove_stale_temporaries
+            # of other writers that this one is alive. Never waited for, and unsupported
+            # locking is no reason to fail.
+            with contextlib.suppress(OSError):
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            os.fchmod(fd, FILE_MODE)  # mkstemp uses 0o600 already; be explicit
+            _write_all(fd, data)
+            os.fsync(fd)
+            os.replace(tmp_name, path)
+            replaced = True  # the temporary name no longer exists
+        finally:
+            os.close(fd)
         _fsync_directory(directory)
     except OSError as exc:
         if tmp_name is not None and not replaced:
