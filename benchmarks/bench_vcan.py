@@ -260,9 +260,12 @@ class RawSender:
 
 
 class WheelFeeder:
-    """WheelSpeeds at 100 Hz, constant 72 km/h (the latency phases)."""
+    """WheelSpeeds at ``hz`` (100), constant 72 km/h: the latency phases, and the daemon's
+    input load while the filler is calibrated."""
 
-    def __init__(self, channel: str) -> None:
+    def __init__(self, channel: str, hz: float = 100.0) -> None:
+        self.period = 1.0 / hz
+        self.sent = 0
         self.raw = RawSender(channel)
         self._stop = False
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -272,7 +275,7 @@ class WheelFeeder:
         data = struct.pack("<4H", 7200, 7200, 7200, 7200)
         nxt = time.monotonic()
         while not self._stop:
-            nxt += 0.01
+            nxt += self.period
             delay = nxt - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
@@ -280,6 +283,7 @@ class WheelFeeder:
                 nxt = time.monotonic()
             with contextlib.suppress(OSError):
                 self.raw.send(WHEEL_ID, data)
+                self.sent += 1
 
     def close(self) -> None:
         self._stop = True
@@ -582,10 +586,16 @@ def main() -> int:
     monitor = Monitor(ch)
     # the daemon as ``run`` starts it (same Daemon, same logging), plus its publishing counts
     # at exit: spontaneous frames and grid re-starts
+    t_daemon = time.time()
     d = start_daemon([*nice, PY, "-c", STATS_WRAPPER, str(cfg)], cfg, tmp, "load")
     pid = d.proc.pid
     log(f"daemon up (READY after {d.popen_to_ready:.1f} s); calibrating cangen")
-    burst, gap, cal_rate = calibrate_filler(ch, args.rate - mapped_rate, ids)
+    # calibrated with the daemon at work on a mapped-frame stream of the drive's rate: it and
+    # cangen share the vCPU, so an idle calibration overshoots what the loaded VM then sends
+    calib_feed = WheelFeeder(ch, mapped_rate)
+    burst, gap, cal_rate = calibrate_filler(ch, args.rate, ids)
+    calib_feed.close()
+    cal_rate -= mapped_rate
     log(f"cangen: {len(ids)} x -c {burst} -g {gap:.3f} ms -> {cal_rate:.0f} frames/s; "
         f"load for {args.seconds:.0f} s")
     idle_cpu0, idle_t0 = proc_cpu_s(pid), time.monotonic()
@@ -617,12 +627,29 @@ def main() -> int:
     processed = int(m[1]) if (m := re.search(r"frames (\d+)", status_text)) else -1
     accepted = int(m[1]) if (m := re.search(r"accepted (\d+)", status_text)) else -1
     window = monitor.window(w0 - 1, w1 + 0.2)
-    delivered = sum(1 for f in window if f[1] in (WHEEL_ID, BRAKE_ID) and not f[2])
+    # over the daemon's life (the calibration feeder's frames included: STATUS counts all)
+    delivered = sum(1 for f in monitor.window(t_daemon, w1 + 0.2)
+                    if f[1] in (WHEEL_ID, BRAKE_ID) and not f[2])
+    sent += calib_feed.sent
     rf = [f[0] for f in monitor.window(w0, w1) if f[1] == RF_ID]
     gaps = [b - a for a, b in itertools.pairwise(rf)]
     drive_t0 = next(f[0] for f in window if f[1] in (WHEEL_ID, BRAKE_ID))
     worst_gaps = sorted(((b - a, a - drive_t0) for a, b in itertools.pairwise(rf)),
                         reverse=True)[:4]
+    # a maneuver's verdict: the RoadFriction frame whose FrictionDemand (raw bits 35-42)
+    # first changes, against the last input frame before it (the one that ended the maneuver)
+    verdict_lat = []
+    last_input, last_demand = None, None
+    for ts, can_id, err, data in window:
+        if err:
+            continue
+        if can_id in (WHEEL_ID, BRAKE_ID):
+            last_input = ts
+        elif can_id == RF_ID and len(data) == 8:
+            demand = (int.from_bytes(data, "little") >> 35) & 0xFF
+            if last_demand is not None and demand != last_demand and last_input is not None:
+                verdict_lat.append(ts - last_input)
+            last_demand = demand
     # lateness against the best-fitting 100 ms grid (spontaneous frames sit off the grid)
     resid = sorted((t - rf[0]) % 0.1 for t in rf)
     base = resid[len(resid) // 100] if resid else 0.0
@@ -636,7 +663,7 @@ def main() -> int:
         ("load", "input frames/s on the bus (kernel counters)",
          f"{total_rate:,.0f} (target {args.rate:,.0f}; mapped {mapped_rate:.0f}/s from the "
          f"simulator, filler {total_rate - mapped_rate:,.0f}/s)"),
-        ("load", "mapped frames: sent / kernel delivered / daemon processed",
+        ("load", "mapped frames (drive + calibration feed): sent / delivered / processed",
          f"{sent:,} / {delivered:,} / {processed:,} (accepted {accepted:,}); "
          f"player worst lateness {worst * 1000:.0f} ms"),
         ("load", "drops (delivered − processed; interface rx/tx dropped)",
@@ -653,6 +680,10 @@ def main() -> int:
          f"{len(rf)} / {(w1 - w0) / 0.1:.0f}; largest gap {max(gaps) * 1000:.0f} ms; "
          f"lateness vs grid p50 {pct(late, 50) * 1000:.1f} ms, p99 {pct(late, 99) * 1000:.1f} "
          f"ms" if gaps else "none"),
+        ("load", "verdict latency: input frame ending a maneuver → RoadFriction with it",
+         ", ".join(f"{x * 1000:.1f}" for x in verdict_lat) + f" ms ({len(verdict_lat)} "
+         f"maneuvers; median {statistics.median(verdict_lat) * 1000:.1f} ms)"
+         if verdict_lat else "none"),
         ("load", "largest gaps (at s into the drive)",
          ", ".join(f"{g * 1000:.0f} ms at {t:.1f}" for g, t in worst_gaps)
          + "; brakes ended at " + ", ".join(f"{t:.1f} (demand {d:.2f})" for t, d in brake_ends)),

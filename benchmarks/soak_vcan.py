@@ -195,8 +195,13 @@ def vm_main(args: argparse.Namespace) -> int:
     pid = d.proc.pid
     log(f"daemon READY after {d.popen_to_ready:.1f} s; calibrating cangen")
     ids = [i.strip() for i in args.filler_ids.split(",")]
-    burst, gap, cal = bv.calibrate_filler(ch, args.rate - mapped_rate, ids)
-    log(f"cangen: {len(ids)} x -c {burst} -g {gap:.3f} ms -> {cal:.0f} frames/s")
+    # calibrated with the daemon at work on a mapped stream of the drive's rate (they share
+    # the vCPU: an idle calibration overshoots what the loaded VM then sends)
+    feed = bv.WheelFeeder(ch, mapped_rate)
+    burst, gap, cal = bv.calibrate_filler(ch, args.rate, ids)
+    feed.close()
+    log(f"cangen: {len(ids)} x -c {burst} -g {gap:.3f} ms -> {cal:.0f} frames/s in all")
+    time.sleep(3.0)  # the feeder's constant speed ends: a gap, the estimator restarts
 
     samples: list[dict[str, Any]] = []
     with bv.filler(ch, args.rate, ids, burst, gap):
