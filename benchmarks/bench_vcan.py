@@ -646,7 +646,10 @@ def main() -> int:
         if can_id in (WHEEL_ID, BRAKE_ID):
             last_input = ts
         elif can_id == RF_ID and len(data) == 8:
-            demand = (int.from_bytes(data, "little") >> 35) & 0xFF
+            raw = int.from_bytes(data, "little")
+            if (raw >> 12) & 0x3 not in (0, 2):  # NO_DATA/FAULTY blank the demand: no verdict
+                continue
+            demand = (raw >> 35) & 0xFF
             if last_demand is not None and demand != last_demand and last_input is not None:
                 verdict_lat.append(ts - last_input)
             last_demand = demand
