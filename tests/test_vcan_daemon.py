@@ -46,9 +46,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from vcan_link import CHANNEL, VCAN_MARKS, vcan_available
 
 REPO = Path(__file__).resolve().parents[1]
-CHANNEL = "vcan0"
 RF_ID = 0x3E0
 WHEEL_ID = 0x0B0
 WATCHDOG_USEC = 2_000_000          # the daemon pings every 1 s
@@ -71,26 +71,7 @@ CLASS_NAMES = ("NOT_AVAILABLE", "HIGH", "REDUCED", "LOW", "ERROR")
 DEMAND_NA = 255
 
 
-def vcan_available(channel: str = CHANNEL) -> bool:
-    """A raw CAN socket can be created and bound to ``channel``, and the link is up.
-    (A copy of ``tests/vm/test_vcan_smoke.py``'s: test modules do not import each other.)"""
-    if not hasattr(socket, "AF_CAN"):
-        return False
-    try:
-        with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as sock:
-            sock.bind((channel,))
-        flags = int(Path(f"/sys/class/net/{channel}/flags").read_text(), 16)
-    except (OSError, ValueError):
-        return False
-    return bool(flags & 0x1)  # IFF_UP
-
-
-pytestmark = [
-    pytest.mark.vcan,
-    pytest.mark.skipif(
-        not vcan_available(), reason="needs a Linux kernel with vcan0 up (run tests/vm/run.sh)"
-    ),
-]
+pytestmark = VCAN_MARKS
 
 if vcan_available():  # python-can and the service stack only where the tests can run
     import can

@@ -23,31 +23,13 @@ from pathlib import Path
 
 import can
 import pytest
+from vcan_link import CHANNEL, VCAN_MARKS
 
-CHANNEL = "vcan0"
 SO_RCVBUFFORCE = 33  # <asm-generic/socket.h>; not exported by the socket module
 BURST = 10_000
 
 
-def vcan_available(channel: str = CHANNEL) -> bool:
-    """A raw CAN socket can be created and bound to ``channel``, and the link is up."""
-    if not hasattr(socket, "AF_CAN"):
-        return False
-    try:
-        with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as sock:
-            sock.bind((channel,))
-        flags = int(Path(f"/sys/class/net/{channel}/flags").read_text(), 16)
-    except (OSError, ValueError):
-        return False
-    return bool(flags & 0x1)  # IFF_UP
-
-
-pytestmark = [
-    pytest.mark.vcan,
-    pytest.mark.skipif(
-        not vcan_available(), reason="needs a Linux kernel with vcan0 up (run tests/vm/run.sh)"
-    ),
-]
+pytestmark = VCAN_MARKS
 
 
 def open_bus(channel: str = CHANNEL, **kwargs: object) -> can.BusABC:
