@@ -25,22 +25,11 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bench_vcan  # noqa: E402  (the benchmarks' shared daemon configuration)
+
 PY = sys.executable
-
-
-def write_config(tmp: Path, interface: str, channel: str) -> Path:
-    (tmp / "state").mkdir(exist_ok=True)
-    path = tmp / "config.yaml"
-    path.write_text(
-        "can:\n"
-        f"  bus: {{interface: {interface}, channel: {channel}}}\n"
-        "  brake: {message: BrakeStatus, switch: BrakeSwitch, pressure: BrakePressure,"
-        " abs_active: AbsActive}\n"
-        "files:\n"
-        f"  state_file: {tmp / 'state' / 'calibration.json'}\n"
-        f"  tap_cache_dir: {tmp / 'cache'}\n"
-    )
-    return path
 
 
 NO_ASAMMDF = ("import sys; sys.modules['asammdf'] = None\n"
@@ -93,7 +82,7 @@ def main() -> int:
     ap.add_argument("--channel", default="vcan0")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_startup."))
-    cfg = write_config(tmp, args.interface, args.channel)
+    cfg = bench_vcan.write_config(tmp, args.channel, args.interface)
     first = to_ready(cfg, tmp)  # writes the tap cache and the state file
     ready, lean, bare, libs = [], [], [], []
     for _ in range(args.runs):

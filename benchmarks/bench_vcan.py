@@ -139,12 +139,14 @@ class Notify:
         self.sock.close()
 
 
-def write_config(tmp: Path, channel: str) -> Path:
+def write_config(tmp: Path, channel: str, interface: str = "socketcan") -> Path:
+    """The project DBC's mapping with BrakeStatus's counter and CRC checked; state and tap
+    cache in ``tmp`` (also used by bench_startup.py and soak_vcan.py)."""
     (tmp / "state").mkdir(exist_ok=True)
     path = tmp / "config.yaml"
     path.write_text(
         "can:\n"
-        f"  bus: {{interface: socketcan, channel: {channel}}}\n"
+        f"  bus: {{interface: {interface}, channel: {channel}}}\n"
         "  brake: {message: BrakeStatus, switch: BrakeSwitch, pressure: BrakePressure,"
         " abs_active: AbsActive}\n"
         "  messages:\n"
