@@ -174,10 +174,10 @@ class GridRecorder(FrictionEstimator):
         self.grid_t: array[float] = array("d")
         self.grid_v: array[float] = array("d")
 
-    def _step(self, t_s: float, v: float, braked: list[float]) -> Any:
+    def _step(self, t_s: float, v: float, braked: list[float], v_age: float = 0.0) -> Any:
         self.grid_t.append(t_s)
         self.grid_v.append(v)
-        return super()._step(t_s, v, braked)
+        return super()._step(t_s, v, braked, v_age)
 
 
 @dataclass
@@ -190,6 +190,7 @@ class EstimatorRun:
     lag_samples: float | None
     grid: tuple[FloatArray, FloatArray] | None
     wall_s: float
+    vehicle_events: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _feed(processor: FrameProcessor, frames: Sequence[can.Message], record: bool
@@ -209,7 +210,9 @@ def _collect(replayer: Replayer, wall: float, lag: float | None,
     if rec is not None:
         for m in rec.maneuvers:
             points[id(m.event)] = m.points
-    return EstimatorRun(list(replayer.result.events), points, lag, grid, wall)
+    run = EstimatorRun(list(replayer.result.events), points, lag, grid, wall)
+    run.vehicle_events = list(replayer.result.vehicle_events)
+    return run
 
 
 def run_pipeline(drive: Drive, config: Config, config_path: Path, *, record: bool = False

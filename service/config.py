@@ -106,6 +106,13 @@ class VelocityConfig(_Model):
     """
 
     reference_wheels: list[Wheel] = ["rl", "rr"]
+    wheel_speed_lag_s: Annotated[float, Field(ge=0, le=0.1, allow_inf_nan=False)] = 0.005
+    """How long before its frame's timestamp a wheel-speed value was measured (a speed
+    averaged over a 10 ms report period refers to its middle, 5 ms back). A separate ground
+    speed is advanced to that instant; reference wheels share it and need no correction."""
+    smoothing: bool = True
+    """Smooth the ground speed at the points' instant with a quadratic least-squares fit over
+    the samples around it (:mod:`service.core.smoothing`); off: linear interpolation only."""
 
 
 class BrakingConfig(_Model):
@@ -164,6 +171,10 @@ class ManeuverConfig(_Model):
     end_hold_s: Annotated[float, Field(ge=0, le=5, allow_inf_nan=False)] = 0.2
     max_duration_s: Annotated[float, Field(gt=0.5, le=120, allow_inf_nan=False)] = 20.0
     mu_cut: Annotated[float, Field(gt=0.05, lt=1.5, allow_inf_nan=False)] = 0.4
+    light_mu_cut: Annotated[float, Field(gt=0.05, lt=1.5, allow_inf_nan=False)] | None = 0.25
+    """Second, lower friction demand at which k is also read, so that light brakes (demand
+    between this and ``mu_cut``) get a verdict against their own reference; ``null`` turns
+    the light tier off."""
     max_slip: Annotated[float, Field(gt=0.01, lt=1, allow_inf_nan=False)] = 0.15
     """|slip| beyond this marks the wheel unstable (locking): later points are not fitted."""
     max_slip_rate_per_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 2.0
@@ -175,6 +186,8 @@ class ManeuverConfig(_Model):
             raise ValueError("end_mu must not exceed start_mu")
         if self.mu_cut <= self.start_mu:
             raise ValueError("mu_cut must exceed start_mu")
+        if self.light_mu_cut is not None and not self.start_mu < self.light_mu_cut < self.mu_cut:
+            raise ValueError("light_mu_cut must lie between start_mu and mu_cut")
         return self
 
 
@@ -188,11 +201,28 @@ class ClassifierConfig(_Model):
     high_bound_mu: Annotated[float, Field(gt=0.1, lt=2, allow_inf_nan=False)] = 0.71
     """µmax that a HIGH verdict promises; a stable demand beyond it proves HIGH on its own."""
     max_age_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 600.0
+    light_high_ratio: Fraction = 0.94
+    """The light tier's HIGH line: k at ``maneuver.light_mu_cut`` over its own reference."""
+    outlier_tolerance: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.12
+    """A wheel whose ratio k/k*ᵢ is further than this (in log, ≈ 12 %) from the wheels' weighted
+    median is left out of the vehicle's ratio (a single wheel's outlier must not decide)."""
+    max_plausible_mu: Annotated[float, Field(gt=0.5, le=3, allow_inf_nan=False)] = 1.3
+    """A held friction demand beyond this is no road tyre's: the maneuver's inputs are wrong."""
+    plausible_k: tuple[
+        Annotated[float, Field(gt=0, allow_inf_nan=False)],
+        Annotated[float, Field(gt=0, allow_inf_nan=False)],
+    ] = (5.0, 100.0)
+    """Range of slip slopes a passenger-car tyre can have (µ per unit slip)."""
+    max_wheel_spread: Annotated[float, Field(gt=0, le=3, allow_inf_nan=False)] = 0.35
+    """Trusted wheels whose ratios span more than this (in log, ≈ 42 %) disagree far beyond
+    their scatter: the maneuver gives no verdict."""
 
     @model_validator(mode="after")
     def _ratios_ordered(self) -> ClassifierConfig:
         if self.low_ratio is not None and self.low_ratio >= self.high_ratio:
             raise ValueError("low_ratio must be below high_ratio")
+        if self.plausible_k[0] >= self.plausible_k[1]:
+            raise ValueError("plausible_k must be [low, high] with low < high")
         return self
 
 
@@ -201,6 +231,16 @@ class CalibrationConfig(_Model):
 
     mu_cal: Annotated[float, Field(gt=0.1, lt=2, allow_inf_nan=False)] = 0.6
     buffer_maneuvers: Annotated[int, Field(ge=1, le=1000)] = 10
+    """Demand-proven maneuvers whose k the reference k* is formed from."""
+    scatter_floor: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False)] = 0.03
+    """Smallest maneuver-to-maneuver scatter of log k assumed (the robust scale's floor)."""
+    change_threshold: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 6.0
+    """CUSUM alarm level, in scatters: a step in k on demand-proven brakes beyond it is a
+    change of tyre, and the reference restarts from the new evidence."""
+    change_drift: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 0.5
+    """CUSUM allowance per brake, in scatters (steps smaller than this are not accumulated)."""
+    offset_maneuvers: Annotated[int, Field(ge=1, le=10000)] = 20
+    """Maneuvers over which each wheel's factor against the vehicle reference is averaged."""
 
 
 class FilesConfig(_Model):

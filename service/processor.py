@@ -146,7 +146,9 @@ class FrameProcessor:
                 break
         self._sample_complete = complete
         abs_active = self._has_abs and self.decoder.abs_active_at(t)
-        events = self.estimator.update(sample.t_s, w, sample.velocity_mps, abs_active)
+        events = self.estimator.update(
+            sample.t_s, w, sample.velocity_mps, abs_active, sample.velocity_t_s
+        )
         if events:
             return self._spontaneous(t, out)
         return out
@@ -287,6 +289,7 @@ class FrameProcessor:
             <= INTEGRITY_HOLD_S,
             bus_fault=self._external_fault or now < self._fault_until,
             any_sample=d.stats.samples > 0,
+            implausible_estimate=self.estimator.verdict(now).implausible,
         )
 
     def qualifier(self, now: float) -> Qualifier:

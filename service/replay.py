@@ -22,7 +22,7 @@ from typing import Any
 import can
 
 from service.can.encoder import FrameContent
-from service.core.estimator import ManeuverRecord, SampleTrace
+from service.core.estimator import ManeuverRecord, SampleTrace, VehicleRecord
 from service.io.can_log import (
     NO_CHANNEL,
     ChannelFilter,
@@ -32,7 +32,7 @@ from service.io.can_log import (
     channel_name,
     read_log,
 )
-from service.io.events_jsonl import EventsWriter, event_dict
+from service.io.events_jsonl import EventsWriter, event_dict, vehicle_event_dict
 from service.io.timeseries_csv import TimeseriesWriter
 from service.processor import FrameProcessor
 
@@ -87,6 +87,9 @@ class ReplayResult:
     first_t: float | None = None
     last_t: float | None = None
     events: list[dict[str, Any]] = field(default_factory=list)
+    """Wheel events (``kind`` "wheel"), one per braked wheel and maneuver."""
+    vehicle_events: list[dict[str, Any]] = field(default_factory=list)
+    """Vehicle events (``kind`` "vehicle"): the fused verdict of each maneuver."""
     channel: str | None = None
     mapped_by_channel: dict[str, int] = field(default_factory=dict)
     other_channel: dict[str, int] = field(default_factory=dict)
@@ -162,6 +165,7 @@ class Replayer:
             self._n_trace = 0
             processor.on_publish = self._record_publish
         est.on_maneuver = self._on_maneuver
+        est.on_vehicle = self._on_vehicle
         if timeseries is not None or record:
             est.trace = self._on_trace
 
@@ -182,6 +186,13 @@ class Replayer:
             self._pending[i].clear()
             delta = r.k_cut.delta if r.k_cut is not None else None
             rec.maneuvers.append(ManeuverTrace(obj, pts, delta))
+
+    def _on_vehicle(self, record: VehicleRecord) -> None:
+        now = self.processor.decoder.last_t
+        q = self.processor.qualifier(record.estimate.t_end if now is None else now)
+        obj = (self.events.write_vehicle(record, q) if self.events is not None
+               else vehicle_event_dict(record, q))
+        self.result.vehicle_events.append(obj)
 
     def _on_trace(self, s: SampleTrace) -> None:
         if self.timeseries is not None:

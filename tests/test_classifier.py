@@ -45,6 +45,7 @@ def _result(
         demand=demand,
         k_cut=None if no_fit else _fit(k, trusted),
         cut_points=(),
+        k_light=None,
         unstable=unstable,
         n_points=150,
         end_reason=EndReason.RELEASED,

@@ -117,13 +117,13 @@ def test_self_calibration_follows_a_softer_tyre_and_ignores_slippery_roads() -> 
     for i in range(3):
         run(est, crescendo(cfg, k=18.0, peak_demand=0.5, t0=t0, seed=i))
         t0 += 100.0
-    assert est.channels[0].calibration.reference.source == "factory"
+    assert est.reference.reference.source == "factory"
     assert est.verdict().friction_class is FrictionClass.REDUCED
     # A tyre whose dry slope dropped to 22 proves the road by reaching |µ| ≥ 0.6.
     for i in range(3):
         run(est, crescendo(cfg, k=22.0, peak_demand=0.68, t0=t0, seed=10 + i))
         t0 += 100.0
-    ref = est.channels[0].calibration.reference
+    ref = est.reference.reference
     assert ref.source == "adaptive"
     assert ref.k_star == pytest.approx(22.0, rel=0.03)
     # Ordinary brakes on that dry road are now HIGH, relative to the adapted k*.
@@ -162,10 +162,17 @@ def test_calibration_round_trips_through_payload() -> None:
     payload = a.calibration_payload()
     b = make(cfg)
     assert b.restore_calibration(payload) == []
-    assert b.channels[0].calibration.reference == a.channels[0].calibration.reference
-    assert b.restore_calibration({}) == ["no calibration stored for wheel fl"]
+    assert b.reference.reference == a.reference.reference
+    assert b.light_reference.reference == a.light_reference.reference
+    # A payload without a format is format 1 (per-wheel point buffers): migrated.
+    assert b.restore_calibration({}) == [
+        "calibration state of format 1 held no usable maneuver; starting from the factory k*"
+    ]
     warnings = b.restore_calibration({"fl": {"maneuvers": [[["x", 0.0]]]}})
-    assert len(warnings) == 1 and "malformed" in warnings[0]
+    assert any("malformed" in w for w in warnings)
+    assert b.restore_calibration({"calibration_format": 99}) == [
+        "calibration format 99 is not 2; starting from the factory k*"
+    ]
 
 
 def test_same_samples_same_events() -> None:
@@ -290,21 +297,22 @@ def test_frame_timing_jitter_is_resampled_not_misscaled(pattern: str) -> None:
 def test_abs_activity_marks_the_maneuver_unstable_and_keeps_it_out_of_calibration() -> None:
     # A brake that reached 0.65 would prove a high-friction road (µcal 0.6) and calibrate k*;
     # with ABS modulating it is at the friction limit instead: unstable, never calibrating.
-    from service.core.estimator import ManeuverRecord
+    from service.core.estimator import VehicleRecord
 
     cfg = EstimatorConfig()
     samples = list(crescendo(cfg, k=30.0, peak_demand=0.65))
     for abs_from in (None, 3.8):  # ABS from 90 % of the 2 s ramp (2 s coast first)
         est = make(cfg)
-        records: list[ManeuverRecord] = []
-        est.on_maneuver = records.append
+        records: list[VehicleRecord] = []
+        est.on_vehicle = records.append
         for t, w in samples:
             est.update(t, w, None, abs_from is not None and t >= abs_from)
         (rec,) = records
         if abs_from is None:
-            assert rec.calibration_admitted and not rec.result.unstable
+            assert rec.calibration_admitted and not rec.estimate.unstable_wheels
         else:
-            assert rec.result.unstable and not rec.calibration_admitted
+            assert rec.estimate.unstable_wheels == ("fl",) and not rec.calibration_admitted
+            assert rec.estimate.basis == "limit"
             assert est.verdict().calibration_fill == 0.0
 
 

@@ -32,11 +32,18 @@ NaN (otherwise a frame stamped 1e300 would keep the output grid from ever advanc
 
 class Sample(NamedTuple):
     """One estimator input: circumferential wheel speeds (fl, fr, rl, rr; m/s, NaN = missing)
-    and the ground speed (m/s; ``None`` when not mapped, missing or stale)."""
+    and the ground speed (m/s; ``None`` when not mapped, missing or stale).
+
+    ``velocity_t_s`` is the receive time of the frame the ground speed came from (``None``
+    with it): the value is held between its frames, so at ``t_s`` it is ``t_s − velocity_t_s``
+    old, and the estimator corrects it for that age (a 10 ms old speed during a 0.4 g brake is
+    0.04 m/s high, a slip error of 12 % at µ = 0.4 on a 25 m/s brake).
+    """
 
     t_s: float
     wheels_mps: tuple[float, float, float, float]
     velocity_mps: float | None
+    velocity_t_s: float | None = None
 
 
 @dataclass
@@ -203,8 +210,14 @@ class InputDecoder:
                 return None
             pending.update(self._wheel_keys)
         stats.samples += 1
-        velocity = None if self._velocity_state is None else self.velocity_at(t_s)
-        return Sample(t_s, (wheels[0], wheels[1], wheels[2], wheels[3]), velocity)
+        vstate = self._velocity_state
+        if vstate is None:
+            return Sample(t_s, (wheels[0], wheels[1], wheels[2], wheels[3]), None)
+        velocity = self.velocity_at(t_s)
+        return Sample(
+            t_s, (wheels[0], wheels[1], wheels[2], wheels[3]), velocity,
+            vstate.last_rx if velocity is not None else None,
+        )
 
     def _decode_velocity(self, spec: MappedMessage, big: int, little: int) -> None:
         sig = spec.velocity

@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from service.core.classifier import WheelEstimate
 from service.core.estimator import Verdict
+from service.core.fusion import VehicleEstimate
 from service.errors import InputDataError
 from service.io.config_file import load_config
 from service.io.sample_csv import BadLine, open_samples, read_samples
@@ -41,16 +41,19 @@ def add_subparser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _estimate_dict(e: WheelEstimate) -> dict[str, Any]:
+def _estimate_dict(e: VehicleEstimate) -> dict[str, Any]:
     return {
-        "wheel": e.wheel,
+        "wheels": [w.upper() for w in e.wheels],
         "class": e.friction_class.name,
         "basis": e.basis,
+        "mu_cut": e.mu_cut,
         "k": e.k,
         "k_star": e.k_star,
         "ratio": e.ratio,
         "demand": e.demand,
         "n_points": e.n_points,
+        "plausible": e.plausible,
+        "problem": e.problem,
         "t_start": e.t_start,
         "t_end": e.t_end,
     }
@@ -99,9 +102,11 @@ def run(args: argparse.Namespace) -> int:
                         print(json.dumps({"event": "maneuver", **_estimate_dict(e)}))
                     else:
                         print(
-                            f"t={e.t_start:9.3f}-{e.t_end:9.3f}s wheel={e.wheel} "
+                            f"t={e.t_start:9.3f}-{e.t_end:9.3f}s "
+                            f"wheels={','.join(w.upper() for w in e.wheels) or '-'} "
                             f"{e.friction_class.name:<8} k={_fmt(e.k)} k*={e.k_star:.2f} "
                             f"ratio={_fmt(e.ratio, '.3f')} demand={e.demand:.3f} ({e.basis})"
+                            + ("" if e.plausible else f" implausible: {e.problem}")
                         )
         except UnicodeDecodeError as exc:
             raise InputDataError(f"{args.samples}: not UTF-8 text ({exc.reason})") from None

@@ -37,16 +37,19 @@ from typing import Any, cast
 from can.io.generic import MessageWriter
 
 from service.cli.progress import Progress
-from service.errors import EX_USAGE, OutputError, UsageError
+from service.errors import EX_USAGE, InputDataError, OutputError, UsageError
 from service.io.can_log import NO_CHANNEL, channel_name, open_log_writer
 from service.io.config_file import load_config
 from service.io.events_jsonl import EventsWriter
 from service.io.state_file import write_state
 from service.io.timeseries_csv import TimeseriesWriter
 from service.replay import Replayer, ReplayResult
+from service.scoring import score
 from service.startup import Pipeline, build_pipeline
 
 MAX_PROBLEMS_PRINTED = 20
+MAX_TRUTH_BYTES = 64 * 1024 * 1024
+"""A truth file is about 400 bytes per maneuver: 64 MiB is 160,000 maneuvers."""
 
 
 def add_subparser(sub: Any) -> None:
@@ -74,6 +77,10 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--no-filter", action="store_true",
                    help="parse every frame, not only the mapped IDs (the daemon's kernel "
                    "filter passes only those; the result is the same)")
+    p.add_argument("--truth", type=Path, metavar="TRUTH.json",
+                   help="score the vehicle verdicts against a simulator truth file "
+                   "(roadfriction simulate --truth): confusion matrix per tier, dangerous "
+                   "errors, coverage")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="never draw the progress line")
     p.set_defaults(func=run)
@@ -134,8 +141,10 @@ def summary_dict(pipe: Pipeline, res: ReplayResult) -> dict[str, Any]:
     d = proc.decoder.stats
     est = proc.estimator
     classes: dict[str, int] = {}
-    for e in res.events:
+    for e in res.vehicle_events:
         classes[e["friction_class"]] = classes.get(e["friction_class"], 0) + 1
+    implausible = sum(1 for e in res.vehicle_events if not e["plausible"])
+    changes = sum(1 for e in res.vehicle_events if e["tyre_change"])
     span = (res.last_t - res.first_t) if res.first_t is not None and res.last_t else 0.0
     return {
         "files": res.files,
@@ -157,8 +166,11 @@ def summary_dict(pipe: Pipeline, res: ReplayResult) -> dict[str, Any]:
         "timestamp_backwards": d.timestamp_backwards,
         "samples": d.samples,
         "filter_restarts": dict(sorted(est.resets.items())),
-        "maneuvers": len(res.events),
+        "maneuvers": len(res.vehicle_events),
         "maneuver_classes": dict(sorted(classes.items())),
+        "wheel_maneuvers": len(res.events),
+        "implausible_maneuvers": implausible,
+        "tyre_changes": changes,
         "published_frames": proc.stats.frames,
         "published_spontaneous": proc.stats.spontaneous,
         "published_classes": dict(sorted(proc.stats.by_class.items())),
@@ -190,12 +202,58 @@ def print_summary(s: dict[str, Any]) -> None:
         print(f"  counter events: {_fmt_counts(s['counter_events'])}; error frames "
               f"{s['error_frames']:,}; timestamps backwards {s['timestamp_backwards']:,}")
     print(f"  samples {s['samples']:,}; filter restarts: {_fmt_counts(s['filter_restarts'])}")
-    print(f"  maneuvers {s['maneuvers']:,}: {_fmt_counts(s['maneuver_classes'])}")
+    print(f"  maneuvers {s['maneuvers']:,}: {_fmt_counts(s['maneuver_classes'])} "
+          f"({s['wheel_maneuvers']:,} wheel maneuvers)")
+    if s["implausible_maneuvers"] or s["tyre_changes"]:
+        print(f"  implausible maneuvers {s['implausible_maneuvers']:,}; changes of tyre "
+              f"detected {s['tyre_changes']:,}")
     print(f"  published {s['published_frames']:,} RoadFriction frames "
           f"({s['published_spontaneous']:,} on class change): "
           f"{_fmt_counts(s['published_classes'])}; qualifiers "
           f"{_fmt_counts(s['published_qualifiers'])}")
     print(f"  k* {s['k_star']:.2f} ({s['k_star_source']})")
+
+
+def _load_truth(path: Path) -> list[dict[str, Any]]:
+    """The maneuver records of a truth file; a file that is not one is bad input (65)."""
+    try:
+        with path.open("rb") as fh:
+            data = fh.read(MAX_TRUTH_BYTES + 1)
+    except OSError as exc:
+        raise InputDataError(f"--truth {path}: cannot read ({exc.strerror or exc})") from None
+    if len(data) > MAX_TRUTH_BYTES:
+        raise InputDataError(f"--truth {path}: larger than {MAX_TRUTH_BYTES:,} bytes")
+    try:
+        doc = json.loads(data.decode("utf-8"))
+        maneuvers = doc["maneuvers"]
+        for m in maneuvers:
+            for key in ("t_start", "t_end", "mu_max"):
+                float(m[key])
+            str(m["surface"])
+            bool(m["lubricated"])
+    except (UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+        raise InputDataError(
+            f"--truth {path}: not a truth file of roadfriction simulate ({exc})"
+        ) from None
+    return list(maneuvers)
+
+
+def print_score(s: dict[str, Any], name: str) -> None:
+    """The score against the truth, human-readable."""
+    rate = s["misclassified_rate"]
+    cov = s["coverage"]
+    print(f"  against {name}: {s['maneuvers']} maneuvers, {s['classified']} with a verdict, "
+          f"misclassified {s['misclassified']} ("
+          f"{'-' if rate is None else f'{100 * rate:.1f} %'}), dangerous {s['dangerous']}, "
+          f"coverage {'-' if cov is None else f'{100 * cov:.1f} %'}")
+    for basis, row in s["by_basis"].items():
+        print(f"    {basis:<12} {row['verdicts']:4d} verdicts, {row['wrong']} wrong, "
+              f"{row['dangerous']} dangerous")
+    for surface, counts in sorted(s["confusion"].items()):
+        cells = ", ".join(f"{k} {v}" for k, v in counts.items())
+        print(f"    {surface:<6} {cells}")
+    if s["wrong_after_change"]:
+        print(f"    wrong in the brakes after each change of tyre: {s['wrong_after_change']}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -208,6 +266,7 @@ def run(args: argparse.Namespace) -> int:
                 "--report needs matplotlib: pip install 'roadfriction[plot]'"
             ) from None
     config = load_config(args.config)
+    truth = _load_truth(args.truth) if args.truth is not None else None
     pipe = build_pipeline(
         config, args.config, state_path=args.state, use_state=args.state is not None
     )
@@ -258,6 +317,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"roadfriction: … {hidden:,} more unreadable lines", file=sys.stderr)
     no_match = channel_warnings(res)
     summary = summary_dict(pipe, res)
+    if truth is not None:
+        summary["truth"] = score(truth, res.vehicle_events).to_json_dict()
     if args.report is not None and replayer.recording is not None:
         from service.report import write_report
 
@@ -270,6 +331,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         print_summary(summary)
+        if "truth" in summary:
+            print_score(summary["truth"], str(args.truth))
         if "report" in summary:
             print(f"  report: {summary['report']}")
     code = 0

@@ -21,7 +21,8 @@ from service.cli.progress import Progress
 from service.errors import OutputError, UsageError
 from service.io.can_log import open_log_writer
 
-SCENARIO_NAMES = ("drift", "mixed", "thesis")  # service.sim.scenario.SCENARIOS, imported lazily
+# service.sim.scenario.SCENARIOS, imported lazily
+SCENARIO_NAMES = ("drift", "fourwheel", "mixed", "swap", "thesis")
 
 
 def add_subparser(sub: Any) -> None:
@@ -34,7 +35,7 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--scenario", required=True, metavar="NAME",
                    help=f"one of: {', '.join(SCENARIO_NAMES)}")
     p.add_argument("--maneuvers", type=int, metavar="N", help="number of brakes (default: the "
-                   "scenario's own: thesis 28, mixed 60, drift 100)")
+                   "scenario's own: thesis 28, mixed 60, fourwheel 60, drift 100, swap 100)")
     p.add_argument("--seed", type=int, default=1, metavar="S")
     p.add_argument("--out", type=Path, required=True, metavar="DRIVE.log")
     p.add_argument("--truth", type=Path, metavar="TRUTH.json")

@@ -26,21 +26,27 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from service.config import WHEELS, EstimatorConfig, Wheel
-from service.core.calibration import CalibrationBuffer, ReferenceSlope
-from service.core.classifier import FrictionClass, WheelEstimate, classify_maneuver, most_cautious
+from service.core.calibration import CalibrationBuffer
+from service.core.classifier import FrictionClass, WheelEstimate, classify_maneuver
 from service.core.differentiators import fir_lag
 from service.core.fir import StreamingDifferentiator, StreamingFIR
+from service.core.fusion import VehicleEstimate, classify_vehicle, fuse, wheel_ratios
 from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker
 from service.core.normal_force import make_load_transfer
+from service.core.reference import TierReference, WheelFactors
+from service.core.regression import fit_slip_line
 from service.core.road_force import brake_shares
 from service.core.slip import wheel_slip
+from service.core.smoothing import local_poly_taps
 
 MAX_SPEED_MPS = 150.0
 """Wheel and vehicle speeds outside [0, 150) m/s are sensor faults."""
+CALIBRATION_FORMAT = 2
+"""Layout of :meth:`FrictionEstimator.calibration_payload` (1: per-wheel point buffers)."""
 MAX_ACCEL_MPS2 = 15.0
 """About 1.5 g: no road vehicle's velocity changes faster."""
 
@@ -70,10 +76,11 @@ class ManeuverRecord:
     """Every finished maneuver of one braked wheel, whether or not it gave an estimate.
 
     Attributes:
-        result: the tracker's result (demand, fit at µcut, stability, span).
-        estimate: the wheel estimate it formed, ``None`` when it supports none.
-        k_ref: the reference slope k* it was classified against.
-        calibration_admitted: its points entered the k* calibration buffer.
+        result: the tracker's result (demand, fits at the µcut tiers, stability, span).
+        estimate: the wheel's own verdict against its reference k*ᵢ (for display: the
+            vehicle's verdict is the fused :class:`VehicleRecord`), ``None`` when it has none.
+        k_ref: the wheel's reference k*ᵢ = k*·e^{bᵢ} it was compared with.
+        calibration_admitted: always False here; admission is decided per vehicle maneuver.
     """
 
     result: ManeuverResult
@@ -82,25 +89,51 @@ class ManeuverRecord:
     calibration_admitted: bool
 
 
+@dataclass(frozen=True)
+class VehicleRecord:
+    """One finished vehicle maneuver: the fused estimate and what it did to the calibration.
+
+    Attributes:
+        estimate: the fused vehicle estimate (:mod:`service.core.fusion`).
+        wheels: the wheel results it was fused from.
+        k_refs: each wheel's reference k*ᵢ at the main tier when it was classified.
+        calibration_admitted: its k entered the reference (a stable, plausible demand ≥ µcal).
+        k_star_before, k_star_after: the main tier's k* before and after.
+        tyre_change: the change detector fired on it; the reference restarted.
+    """
+
+    estimate: VehicleEstimate
+    wheels: tuple[ManeuverResult, ...]
+    k_refs: dict[Wheel, float]
+    calibration_admitted: bool
+    k_star_before: float
+    k_star_after: float
+    tyre_change: bool
+
+
 class Verdict(NamedTuple):
     """The vehicle's friction verdict at time ``t_s`` (the newest sample's timestamp).
 
     Attributes:
-        friction_class: most cautious fresh wheel class; NOT_AVAILABLE when none is fresh.
-        estimate: the wheel estimate the class comes from (``None`` when NOT_AVAILABLE).
-        k_star: the reference slope in force for that estimate's wheel (or the first braked
-            wheel), µ per unit slip.
-        demand: friction demand (|µ|, ≥ 0) of the most recent maneuver of any braked wheel.
-        mu_lower_bound: highest stable demand within ``max_age_s`` (a proven lower bound on
-            µmax; 0 when none), the smallest over the braked wheels.
+        friction_class: class of the latest fresh vehicle estimate; NOT_AVAILABLE when none is
+            fresh or the latest maneuver's inputs were implausible.
+        estimate: the vehicle estimate the class comes from (``None`` when NOT_AVAILABLE).
+        k_star: the reference the estimate was compared with (its tier's), else the main
+            tier's k*, µ per unit slip.
+        demand: vehicle friction demand (|µ|, ≥ 0) of the most recent maneuver.
+        mu_lower_bound: highest stable vehicle demand within ``max_age_s`` (a proven lower
+            bound on µmax; 0 when none).
         age_s: time since the estimate's maneuver ended (``None`` when NOT_AVAILABLE).
-        calibration_fill: fill of the fullest calibration buffer, 0-1.
+        calibration_fill: fill of the main tier's calibration buffer, 0-1.
         inputs_ok: the newest sample was usable and the filters are warmed up.
+        implausible: the latest fresh maneuver's inputs were implausible (the frame's
+            qualifier is NOT_WITHIN_SPEC then).
+        calibration_changes: changes of tyre detected so far (restarts of the reference).
     """
 
     t_s: float
     friction_class: FrictionClass
-    estimate: WheelEstimate | None
+    estimate: VehicleEstimate | None
     k_star: float
     k_star_source: str
     demand: float
@@ -108,23 +141,20 @@ class Verdict(NamedTuple):
     age_s: float | None
     calibration_fill: float
     inputs_ok: bool
+    implausible: bool = False
+    calibration_changes: int = 0
 
 
 @dataclass
 class WheelChannel:
-    """Per braked wheel: tracker, calibration and the latest results."""
+    """Per braked wheel: tracker, delay line and the latest result."""
 
     wheel: Wheel
     index: int
     share: float
     tracker: ManeuverTracker
-    calibration: CalibrationBuffer
     delay: deque[float]
-    last_estimate: WheelEstimate | None = None
     last_result: ManeuverResult | None = None
-    demand_history: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=64))
-    history_version: int = 0
-    bound_cache: tuple[int, float, float, float] | None = None
 
 
 class FrictionEstimator:
@@ -180,6 +210,13 @@ class FrictionEstimator:
         self._ref_idx = tuple(WHEELS.index(w) for w in config.velocity.reference_wheels)
         self._ref_scale = 1.0 / len(self._ref_idx) if self._ref_idx else 0.0
         self._v_delay: deque[float] = deque(maxlen=self._delay + 1)
+        # Ground speed at n − L from a quadratic fit over the 2·⌊L⌋ + 2 samples around it.
+        self._smoother: StreamingFIR | None = None
+        if config.velocity.smoothing and self._lag_j >= 2:
+            taps_v = local_poly_taps(2 * self._lag_j + 2, lag, 2).tolist()
+            self._smoother = StreamingFIR(taps_v, lag)
+        self._wheel_lag = config.velocity.wheel_speed_lag_s
+        self._a_last = 0.0
         shares = brake_shares(config.braking)
         self.channels: list[WheelChannel] = []
         for wheel in config.braking.braked_wheels:
@@ -190,18 +227,38 @@ class FrictionEstimator:
                     index=idx,
                     share=shares[idx],
                     tracker=ManeuverTracker(wheel, config.maneuver, config.rls),
-                    calibration=CalibrationBuffer(
-                        config.calibration.buffer_maneuvers,
-                        config.classifier.k_star_factory,
-                        config.rls.min_points,
-                        config.rls.min_mu_span,
-                    ),
                     delay=deque(maxlen=self._delay + 1),
                 )
             )
+        cal = config.calibration
+        wheels = [ch.wheel for ch in self.channels]
+        self.reference = TierReference(
+            cal.buffer_maneuvers, config.classifier.k_star_factory, cal.scatter_floor,
+            cal.change_threshold, cal.change_drift,
+        )
+        """k* at the main µcut (vehicle scale)."""
+        self.light_reference = TierReference(
+            cal.buffer_maneuvers, config.classifier.k_star_factory, cal.scatter_floor,
+            cal.change_threshold, cal.change_drift,
+        )
+        """k* at the light tier's µcut."""
+        self.factors = WheelFactors(wheels, cal.offset_maneuvers)
+        self.light_factors = WheelFactors(wheels, cal.offset_maneuvers)
+        self._light_cut = config.maneuver.light_mu_cut
+        self._group: list[ManeuverResult] = []
+        self._group_refs: dict[Wheel, float] = {}
+        self._group_abs = False
+        self._group_demand = 0.0
+        self._mu_tot1 = self._mu_tot2 = 0.0
+        self._last_vehicle: VehicleEstimate | None = None
+        self._last_demand = 0.0
+        self._demand_history: deque[tuple[float, float]] = deque(maxlen=64)
+        self._history_version = 0
+        self._bound_cache: tuple[int, float, float, float] | None = None
         self._t_prev: float | None = None
         self._v_prev: float | None = None
         self._w_prev: list[float] = []
+        self._age_prev = 0.0
         # Largest credible change of velocity per sample: 1.5 g of acceleration plus six
         # standard deviations of the configured sample noise.
         self._noise_step = 6.0 * math.sqrt(dcfg.noise_variance_m2ps2)
@@ -217,12 +274,17 @@ class FrictionEstimator:
         """Called with every uniform-grid sample when set (recording only; costs time)."""
         self.on_maneuver: Callable[[ManeuverRecord], None] | None = None
         """Called with every finished maneuver of every braked wheel when set."""
+        self.on_vehicle: Callable[[VehicleRecord], None] | None = None
+        """Called with every finished vehicle maneuver (the fused estimate) when set."""
 
     # -- per-sample path ---------------------------------------------------------------------
 
     def _restart(self, reason: str) -> None:
         self.resets[reason] = self.resets.get(reason, 0) + 1
         self._ofd.reset()
+        if self._smoother is not None:
+            self._smoother.reset()
+        self._a_last = 0.0
         self._load.reset()
         self._v_delay.clear()
         self._v_prev = None
@@ -230,6 +292,10 @@ class FrictionEstimator:
         for ch in self.channels:
             ch.delay.clear()
             ch.tracker.abort()
+        self._group.clear()
+        self._group_abs = False
+        self._group_demand = 0.0
+        self._mu_tot1 = self._mu_tot2 = 0.0
         self._ok = False
 
     def update(
@@ -238,7 +304,8 @@ class FrictionEstimator:
         wheel_speeds_mps: Sequence[float],
         velocity_mps: float | None = None,
         abs_active: bool = False,
-    ) -> list[WheelEstimate] | None:
+        velocity_t_s: float | None = None,
+    ) -> list[VehicleEstimate] | None:
         """Process one sample.
 
         Args:
@@ -247,13 +314,18 @@ class FrictionEstimator:
             velocity_mps: ground speed, m/s, when no reference wheels are configured.
             abs_active: the brake system reports ABS modulating (a fresh brake frame says so):
                 every maneuver in progress is at the friction limit, i.e. unstable.
+            velocity_t_s: when the separate ground speed was measured (its frame's timestamp),
+                if older than ``t_s``: the held value is advanced to ``t_s`` with the
+                differentiated acceleration before slip is formed (see :meth:`_step`).
 
         Returns:
-            The wheel estimates formed by maneuvers that ended with this sample, or ``None``.
+            The vehicle estimates of maneuvers that ended with this sample, or ``None``.
         """
         self.samples += 1
         if abs_active:
             for ch in self.channels:
+                if ch.tracker.active:
+                    self._group_abs = True
                 ch.tracker.mark_unstable()
         t_prev = self._t_prev
         if t_prev is None:
@@ -272,6 +344,7 @@ class FrictionEstimator:
             self._ok = False
             return None
 
+        v_age = 0.0
         if self._ref_idx:
             v = 0.0
             for i in self._ref_idx:
@@ -286,6 +359,10 @@ class FrictionEstimator:
             return None
         else:
             v = velocity_mps
+            if velocity_t_s is not None:
+                age = t_s - velocity_t_s
+                if 0.0 <= age <= self._max_gap:
+                    v_age = age - self._wheel_lag
         if not (v >= 0.0 and v < MAX_SPEED_MPS):  # rejects NaN as well
             self._reject(t_s, "bad_velocity")
             return None
@@ -302,7 +379,7 @@ class FrictionEstimator:
             # The first usable sample after a (re)start anchors the uniform grid.
             self._grid_t0 = t_s
             self._grid_n = 0
-            events = self._step(t_s, v, braked)
+            events = self._step(t_s, v, braked, v_age)
         else:
             dt = t_s - t_prev  # checked above: 0 < dt ≤ max_gap
             if abs(v - v_prev) > MAX_ACCEL_MPS2 * dt + self._noise_step:
@@ -315,6 +392,7 @@ class FrictionEstimator:
             emitted = 0
             period = self._period
             w_prev = self._w_prev
+            age_prev = self._age_prev
             while True:
                 tg = grid_t0 + (self._grid_n + 1) * period
                 if tg > t_s + self._grid_eps:
@@ -326,6 +404,7 @@ class FrictionEstimator:
                     tg,
                     v_prev + frac * (v - v_prev),
                     [p + frac * (w - p) for p, w in zip(w_prev, braked, strict=True)],
+                    age_prev + frac * (v_age - age_prev),
                 )
                 if ev:
                     events = ev if events is None else events + ev
@@ -335,6 +414,7 @@ class FrictionEstimator:
         self._t_last = t_s
         self._v_prev = v
         self._w_prev = braked
+        self._age_prev = v_age
         return events
 
     def _reject(self, t_s: float, reason: str) -> None:
@@ -345,11 +425,24 @@ class FrictionEstimator:
         self._v_prev = None
         return None
 
-    def _step(self, t_s: float, v: float, braked: list[float]) -> list[WheelEstimate] | None:
-        """One uniform-grid sample: differentiate, form (µ, s) per braked wheel, track."""
+    def _step(
+        self, t_s: float, v: float, braked: list[float], v_age: float = 0.0
+    ) -> list[VehicleEstimate] | None:
+        """One uniform-grid sample: differentiate, form (µ, s) per braked wheel, track.
+
+        ``v_age`` is how old the held ground speed ``v`` is at ``t_s`` (0 for reference
+        wheels, sampled with the braked ones)."""
+        # A held ground speed is the speed of its frame's instant, ``v_age`` before the wheel
+        # speeds': advance it with the latest acceleration estimate (a 10 ms old speed during
+        # a 0.4 g brake is 0.04 m/s high, which steepens slip in proportion to µ and biased k
+        # low by about 7 % on simulated four-wheel brakes). This also removes the staircase of
+        # a speed sent at half the wheel rate.
+        v += self._a_last * v_age
         self._v_delay.append(v)
         for ch, w in zip(self.channels, braked, strict=True):
             ch.delay.append(w)
+        smoother = self._smoother
+        v_smooth = smoother.push(v) if smoother is not None else None
         dv = self._ofd.push(v)
         if dv is None:
             self._ok = False
@@ -360,8 +453,12 @@ class FrictionEstimator:
             self._ok = False
             return None
         frac = self._lag_frac
-        vd = frac * self._v_delay[0] + (1.0 - frac) * self._v_delay[1]
+        if v_smooth is not None:
+            vd = v_smooth
+        else:
+            vd = frac * self._v_delay[0] + (1.0 - frac) * self._v_delay[1]
         accel = dv * self._inv_period
+        self._a_last = accel
         force = self._mass * accel + self._drag * vd * vd + self._rolling  # eq. 5.2
         loads = self._load.update(force, self._period)
         if loads[0] <= 0.0 or loads[1] <= 0.0 or loads[2] <= 0.0 or loads[3] <= 0.0:
@@ -369,7 +466,7 @@ class FrictionEstimator:
             self._restart("implausible_load")
             return None
         t_point = t_s - self._lag_s
-        events: list[WheelEstimate] | None = None
+        events: list[VehicleEstimate] | None = None
         trace = self.trace
         slips: list[float | None] = []
         mus: list[float] = []
@@ -385,11 +482,29 @@ class FrictionEstimator:
             else:
                 result = ch.tracker.update(t_point, mu, slip)
             if result is not None:
-                est = self._finish(ch, result)
-                if est is not None:
-                    if events is None:
-                        events = []
-                    events.append(est)
+                self._finish(ch, result)
+        any_active = False
+        stable = True
+        for ch in self.channels:
+            if ch.tracker.active:
+                any_active = True
+                if ch.tracker.unstable:
+                    stable = False
+        if any_active:
+            # Vehicle demand: braking force over the braked wheels' load, held for three
+            # samples while every wheel is stable. It is at most the most utilised wheel's
+            # |µ|, whatever the brake shares, so it is a safe proof of µmax.
+            mu_total = 0.0
+            for ch in self.channels:
+                mu_total += loads[ch.index]
+            mu_total = -force / mu_total
+            held = min(mu_total, self._mu_tot1, self._mu_tot2)
+            self._mu_tot2 = self._mu_tot1
+            self._mu_tot1 = mu_total
+            if stable and not self._group_abs and held > self._group_demand:
+                self._group_demand = held
+        elif self._group:
+            events = [self._finish_vehicle()]
         if trace is not None:
             active = tuple(ch.tracker.demand > 0.0 for ch in self.channels)
             ks = tuple(
@@ -399,28 +514,81 @@ class FrictionEstimator:
             trace(SampleTrace(t_point, vd, accel, force, tuple(slips), tuple(mus), ks, active))
         return events
 
-    def _finish(self, ch: WheelChannel, result: ManeuverResult) -> WheelEstimate | None:
-        """Classify a finished maneuver against the k* in force, then let it calibrate k*."""
+    def _finish(self, ch: WheelChannel, result: ManeuverResult) -> None:
+        """One wheel's maneuver ended: classify it against its own reference (for display)
+        and keep it for the vehicle maneuver it belongs to."""
         ch.last_result = result
-        cfg = self.config
-        if result.demand > 0.0 and not result.unstable:
-            ch.demand_history.append((result.t_end, result.demand))
-            ch.history_version += 1
-        estimate = classify_maneuver(result, ch.calibration.reference.k_star, cfg.classifier)
-        if estimate is not None:
-            ch.last_estimate = estimate
-        k_ref = ch.calibration.reference.k_star
-        admitted = (
-            result.demand >= cfg.calibration.mu_cal
-            and not result.unstable
-            and result.k_cut is not None
-            and bool(result.cut_points)
-        )
-        if admitted:
-            ch.calibration.add(result.cut_points)
+        k_ref = self.reference.k_star * self.factors.factor(ch.wheel)
+        estimate = classify_maneuver(result, k_ref, self.config.classifier)
+        self._group.append(result)
+        self._group_refs[ch.wheel] = k_ref
         if self.on_maneuver is not None:
-            self.on_maneuver(ManeuverRecord(result, estimate, k_ref, admitted))
-        return estimate
+            self.on_maneuver(ManeuverRecord(result, estimate, k_ref, False))
+
+    def _finish_vehicle(self) -> VehicleEstimate:
+        """Every wheel's maneuver has ended: fuse, classify, then let it calibrate."""
+        cfg = self.config
+        # A wheel that started twice within one vehicle maneuver: keep its fuller part.
+        by_wheel: dict[Wheel, ManeuverResult] = {}
+        for r in self._group:
+            old = by_wheel.get(r.wheel)
+            if old is None or r.n_points > old.n_points:
+                by_wheel[r.wheel] = r
+        results = list(by_wheel.values())
+        abs_reported = self._group_abs
+        demand = self._group_demand
+        self._group = []
+        self._group_abs = False
+        self._group_demand = 0.0
+        self._mu_tot1 = self._mu_tot2 = 0.0
+        n_points = {r.wheel: (r.k_cut.n_points if r.k_cut is not None else 0) for r in results}
+        n_light = {r.wheel: (r.k_light.n_points if r.k_light is not None else 0)
+                   for r in results}
+        k_main = self.reference.k_star
+        k_light = self.light_reference.k_star
+        refs = {r.wheel: k_main * self.factors.factor(r.wheel) for r in results}
+        refs_light = {r.wheel: k_light * self.light_factors.factor(r.wheel) for r in results}
+        stable = [r for r in results if not r.unstable]
+        tol = cfg.classifier.outlier_tolerance
+        main = fuse(wheel_ratios({r.wheel: r.k_cut for r in stable}, refs), tol, n_points)
+        light = None
+        if self._light_cut is not None:
+            light = fuse(wheel_ratios({r.wheel: r.k_light for r in stable}, refs_light), tol,
+                         n_light)
+        est = classify_vehicle(
+            results, demand, main, light, k_main, k_light, cfg.maneuver.mu_cut,
+            self._light_cut, abs_reported, cfg.classifier,
+        )
+        if est.friction_class is not FrictionClass.NOT_AVAILABLE or not est.plausible:
+            self._last_vehicle = est
+        self._last_demand = est.demand
+        clean = est.plausible and not est.unstable_wheels and not abs_reported
+        if clean and est.demand > 0.0:
+            self._demand_history.append((est.t_end, est.demand))
+            self._history_version += 1
+        # Classified first, calibrated after: a maneuver never vouches for itself.
+        admitted = clean and est.demand >= cfg.calibration.mu_cal and main is not None
+        changed = False
+        if admitted and main is not None:
+            update = self.reference.add(k_main * main.ratio)
+            changed = update.changed
+            if light is not None:
+                light_update = self.light_reference.add(k_light * light.ratio)
+                if changed and not light_update.changed:
+                    self.light_reference.restart_from([k_light * light.ratio])
+            elif changed:
+                self.light_reference.restart_from([])
+        if clean:
+            self.factors.update({r.wheel: r.k_cut.k for r in stable
+                                 if r.k_cut is not None and r.k_cut.trusted and r.k_cut.k})
+            self.light_factors.update({r.wheel: r.k_light.k for r in stable if r.k_light
+                                       is not None and r.k_light.trusted and r.k_light.k})
+        if self.on_vehicle is not None:
+            self.on_vehicle(VehicleRecord(
+                est, tuple(results), refs, admitted, k_main, self.reference.k_star, changed,
+            ))
+        self._group_refs = {}
+        return est
 
     # -- queries -----------------------------------------------------------------------------
 
@@ -428,53 +596,46 @@ class FrictionEstimator:
         """The vehicle verdict at ``t_s`` (default: the newest sample's timestamp)."""
         now = t_s if t_s is not None else (self._t_last if self._t_last is not None else 0.0)
         max_age = self.config.classifier.max_age_s
-        fresh = [
-            ch.last_estimate
-            for ch in self.channels
-            if ch.last_estimate is not None and 0.0 <= now - ch.last_estimate.t_end <= max_age
-        ]
-        best = most_cautious(fresh)
-        ref_ch = self.channels[0]
-        if best is not None:
-            ref_ch = next(ch for ch in self.channels if ch.wheel == best.wheel)
-        reference: ReferenceSlope = ref_ch.calibration.reference
-        last_results = [ch.last_result for ch in self.channels if ch.last_result is not None]
-        demand = max(last_results, key=lambda r: r.t_end).demand if last_results else 0.0
-        bounds = [self._demand_bound(ch, now, max_age) for ch in self.channels]
+        last = self._last_vehicle
+        fresh = last is not None and 0.0 <= now - last.t_end <= max_age
+        implausible = fresh and last is not None and not last.plausible
+        best = last if fresh and not implausible else None
+        reference = self.reference.reference
+        k_star = best.k_star if best is not None else reference.k_star
         return Verdict(
             t_s=now,
             friction_class=best.friction_class if best is not None else FrictionClass.NOT_AVAILABLE,
             estimate=best,
-            k_star=reference.k_star,
+            k_star=k_star,
             k_star_source=reference.source,
-            demand=demand,
-            mu_lower_bound=min(bounds) if bounds else 0.0,
+            demand=self._last_demand,
+            mu_lower_bound=self._demand_bound(now, max_age),
             age_s=(now - best.t_end) if best is not None else None,
-            calibration_fill=max(ch.calibration.fill for ch in self.channels),
+            calibration_fill=self.reference.fill,
             inputs_ok=self._ok,
+            implausible=implausible,
+            calibration_changes=self.reference.changes,
         )
 
-    @staticmethod
-    def _demand_bound(ch: WheelChannel, now: float, max_age: float) -> float:
-        """Highest stable demand of ``ch`` within ``max_age`` before ``now``.
+    def _demand_bound(self, now: float, max_age: float) -> float:
+        """Highest stable vehicle demand within ``max_age`` before ``now``.
 
         The verdict is formed every output cycle: the scan of the history is cached until an
         entry enters or leaves the window, or a new maneuver is added.
         """
-        cache = ch.bound_cache
-        history = ch.demand_history
-        if cache is not None and cache[0] == ch.history_version and cache[1] <= now < cache[2]:
+        cache = self._bound_cache
+        if cache is not None and cache[0] == self._history_version and cache[1] <= now < cache[2]:
             return cache[3]
         best = 0.0
         valid_until = math.inf
-        for t, d in history:
+        for t, d in self._demand_history:
             age = now - t
             if age < 0.0:
                 valid_until = min(valid_until, t)  # enters the window at t
             elif age <= max_age:
                 best = max(best, d)
                 valid_until = min(valid_until, t + max_age)  # leaves it after t + max_age
-        ch.bound_cache = (ch.history_version, now, valid_until, best)
+        self._bound_cache = (self._history_version, now, valid_until, best)
         return best
 
     def live(self) -> dict[Wheel, tuple[float | None, float]]:
@@ -486,21 +647,82 @@ class FrictionEstimator:
     # -- calibration state -------------------------------------------------------------------
 
     def calibration_payload(self) -> dict[str, Any]:
-        """Calibration state of every braked wheel, for :func:`service.io.state_file`."""
-        return {ch.wheel: ch.calibration.to_json_dict() for ch in self.channels}
+        """Calibration state (format 2), for :func:`service.io.state_file.write_state`."""
+        return {
+            "calibration_format": CALIBRATION_FORMAT,
+            "main": self.reference.to_json_dict(),
+            "light": self.light_reference.to_json_dict(),
+            "factors": self.factors.to_json_dict(),
+            "light_factors": self.light_factors.to_json_dict(),
+        }
 
     def restore_calibration(self, payload: dict[str, Any]) -> list[str]:
-        """Restore from :meth:`calibration_payload` output; returns one warning per wheel whose
-        part was missing or malformed (that wheel keeps its factory k*)."""
+        """Restore from :meth:`calibration_payload` output, or migrate format 1 (per-wheel
+        point buffers). Returns one warning per part that was missing or malformed (that part
+        keeps its factory state) and one line saying a migration happened."""
+        if "calibration_format" not in payload:
+            return self._migrate_format_1(payload)
+        if payload.get("calibration_format") != CALIBRATION_FORMAT:
+            return [f"calibration format {payload.get('calibration_format')!r} is not "
+                    f"{CALIBRATION_FORMAT}; starting from the factory k*"]
         warnings = []
+        parts: list[tuple[str, TierReference | WheelFactors]] = [
+            ("main", self.reference), ("light", self.light_reference),
+            ("factors", self.factors), ("light_factors", self.light_factors),
+        ]
+        for key, part in parts:
+            data = payload.get(key)
+            if data is None:
+                warnings.append(f"no {key} calibration stored")
+                continue
+            try:
+                part.load_json_dict(data)
+            except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+                warnings.append(f"{key} calibration is malformed ({exc})")
+        return warnings
+
+    def _migrate_format_1(self, payload: dict[str, Any]) -> list[str]:
+        """Format 1 kept, per wheel, the (µ, s) points of its last proven maneuvers. Each
+        maneuver's points give one k; each wheel's median k against the wheels' mean gives its
+        factor; the wheel with the most maneuvers gives the vehicle's values."""
+        warnings: list[str] = []
+        per_wheel: dict[Wheel, list[float]] = {}
+        rls = self.config.rls
         for ch in self.channels:
             part = payload.get(ch.wheel)
             if part is None:
-                warnings.append(f"no calibration stored for wheel {ch.wheel}")
                 continue
+            legacy = CalibrationBuffer(self.config.calibration.buffer_maneuvers,
+                                       self.config.classifier.k_star_factory,
+                                       rls.min_points, rls.min_mu_span)
             try:
-                ch.calibration.load_json_dict(part)
+                legacy.load_json_dict(part)
             except (KeyError, TypeError, ValueError) as exc:
                 warnings.append(f"calibration of wheel {ch.wheel} is malformed ({exc})")
+                continue
+            ks = []
+            for points in legacy.maneuvers:
+                fit = fit_slip_line(points, rls.min_points, rls.min_mu_span)
+                if fit.trusted and fit.k is not None:
+                    ks.append(fit.k)
+            if ks:
+                per_wheel[ch.wheel] = ks
+        if not per_wheel:
+            warnings.append("calibration state of format 1 held no usable maneuver; "
+                            "starting from the factory k*")
+            return warnings
+        medians = {w: math.log(sorted(ks)[len(ks) // 2]) for w, ks in per_wheel.items()}
+        mean = sum(medians.values()) / len(medians)
+        if len(medians) >= 2:
+            for w, m in medians.items():
+                self.factors.offsets[w] = max(-1.0, min(1.0, m - mean))
+                self.factors.counts[w] = len(per_wheel[w])
+        anchor = max(per_wheel, key=lambda w: len(per_wheel[w]))
+        scale = math.exp(self.factors.offsets[anchor])
+        for k in per_wheel[anchor]:
+            self.reference.add(k / scale)
+        warnings.append(
+            f"calibration state migrated from format 1: {len(per_wheel[anchor])} proven "
+            f"maneuvers, k* {self.reference.k_star:.1f} (light tier starts from the factory k*)"
+        )
         return warnings
-

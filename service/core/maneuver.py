@@ -11,6 +11,7 @@ away faster than ``max_slip_rate_per_s``; nothing after that enters the fit or t
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 from enum import StrEnum
@@ -38,6 +39,8 @@ class ManeuverResult:
         demand: largest |µ| reached while the wheel was stable (≥ 0).
         k_cut: the fit at the first point with |µ| ≥ µcut, or ``None`` if µcut was not reached
             while stable.
+        k_light: the same fit at the light tier's lower µcut (``maneuver.light_mu_cut``), or
+            ``None`` (tier off, or not reached while stable).
         cut_points: the (µ, s) points of that fit (µ and s negative), for self-calibration.
         unstable: the wheel left its stable range (lock or ABS-like cycling) during the maneuver.
         t_start, t_end: timestamps of its first and last point, s.
@@ -49,6 +52,7 @@ class ManeuverResult:
     demand: float
     k_cut: SlopeEstimate | None
     cut_points: tuple[tuple[float, float], ...]
+    k_light: SlopeEstimate | None
     unstable: bool
     n_points: int
     end_reason: EndReason
@@ -58,14 +62,17 @@ class ManeuverTracker:
     """Segments one wheel's (t, µ, s) stream into braking maneuvers."""
 
     __slots__ = (
-        "_active", "_cut_reached", "_demand", "_history", "_k_cut", "_last_t", "_mcfg",
-        "_mu1", "_mu2", "_n", "_points", "_released_since", "_rls", "_t_start", "_unstable",
-        "wheel",
+        "_active", "_cut_reached", "_demand", "_history", "_k_cut", "_k_light", "_last_t",
+        "_light_cut", "_mcfg", "_mu1", "_mu2", "_n", "_points", "_released_since", "_rls",
+        "_t_start", "_unstable", "wheel",
     )
 
     def __init__(self, wheel: Wheel, maneuver: ManeuverConfig, rls: RLSConfig) -> None:
         self.wheel = wheel
         self._mcfg = maneuver
+        # A light tier at or beyond µcut would never be read first: off then.
+        light = maneuver.light_mu_cut
+        self._light_cut = light if light is not None and light < maneuver.mu_cut else math.inf
         self._rls = RLSSlipSlope(
             rls.forgetting_factor, rls.initial_covariance, rls.min_points, rls.min_mu_span
         )
@@ -78,6 +85,7 @@ class ManeuverTracker:
         self._unstable = False
         self._demand = 0.0
         self._k_cut: SlopeEstimate | None = None
+        self._k_light: SlopeEstimate | None = None
         self._points: list[tuple[float, float]] = []
         self._n = 0
         self._t_start = 0.0
@@ -95,6 +103,11 @@ class ManeuverTracker:
     def active(self) -> bool:
         """A maneuver is in progress."""
         return self._active
+
+    @property
+    def unstable(self) -> bool:
+        """The maneuver in progress has become unstable."""
+        return self._unstable
 
     @property
     def demand(self) -> float:
@@ -127,6 +140,7 @@ class ManeuverTracker:
             demand=self._demand,
             k_cut=self._k_cut,
             cut_points=tuple(self._points) if self._cut_reached else (),
+            k_light=self._k_light,
             unstable=self._unstable,
             n_points=self._n,
             end_reason=reason,
@@ -178,6 +192,8 @@ class ManeuverTracker:
             if not self._cut_reached:
                 self._rls.update(mu, slip)
                 self._points.append((mu, slip))
+                if self._k_light is None and demand >= self._light_cut:
+                    self._k_light = self._rls.estimate()
                 if demand >= cfg.mu_cut:
                     self._cut_reached = True
                     self._k_cut = self._rls.estimate()

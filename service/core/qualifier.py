@@ -7,8 +7,10 @@ Precedence, most severe first:
 - NO_DATA: the inputs needed for an estimate are missing or timed out. FrictionClass is
   NOT_AVAILABLE and every estimate signal is "not available".
 - NOT_WITHIN_SPEC: inputs arrive but are outside the method's operating range just now (ABS
-  active, integrity errors in the last second, the ground-speed sensor's qualifier not OK). The
-  last estimate is still sent; the consumer decides.
+  active, integrity errors in the last second, the ground-speed sensor's qualifier not OK), or
+  the latest maneuver's inputs were implausible (a demand beyond tyres, a slip slope outside the
+  physical range, wheels that disagree: a configuration that does not fit the car). The last
+  estimate is still sent (NOT_AVAILABLE after an implausible maneuver); the consumer decides.
 - OK.
 """
 
@@ -37,6 +39,7 @@ class InputHealth(NamedTuple):
     integrity_error_recent: bool
     bus_fault: bool
     any_sample: bool
+    implausible_estimate: bool = False
 
 
 def decide_qualifier(h: InputHealth) -> Qualifier:
@@ -47,6 +50,6 @@ def decide_qualifier(h: InputHealth) -> Qualifier:
         return Qualifier.NO_DATA
     if h.velocity_ok is False:
         return Qualifier.NOT_WITHIN_SPEC if not h.velocity_qualified else Qualifier.NO_DATA
-    if h.abs_active or h.integrity_error_recent:
+    if h.abs_active or h.integrity_error_recent or h.implausible_estimate:
         return Qualifier.NOT_WITHIN_SPEC
     return Qualifier.OK

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 from service.core.rls import MAX_PLAUSIBLE_K, MIN_THETA1, SlopeEstimate
@@ -41,4 +42,9 @@ def fit_slip_line(
     k = 1.0 / theta1 if theta1 > MIN_THETA1 else None
     trusted = (k is not None and k <= MAX_PLAUSIBLE_K and n >= min_points
                and span >= min_mu_span)
-    return SlopeEstimate(k=k, delta=delta, n_points=n, mu_span=span, trusted=trusted)
+    rel_se = math.inf
+    if k is not None and n > 2:
+        rss = sum((s - theta1 * mu - delta) ** 2 for mu, s in pts)
+        rel_se = math.sqrt(rss / (n - 2) / sxx) / theta1
+    return SlopeEstimate(k=k, delta=delta, n_points=n, mu_span=span, trusted=trusted,
+                         rel_se=rel_se)

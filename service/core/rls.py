@@ -32,6 +32,10 @@ class SlopeEstimate:
     n_points: int
     mu_span: float
     trusted: bool
+    rel_se: float = math.inf
+    """Standard error of k relative to k, from the fit's residuals (``inf`` below three
+    points or without a slope): var(θ1) = σ̂²·P₁₁ with σ̂² = RSS/(n − 2), and
+    se(k)/k = se(θ1)/θ1. Used to weight wheels against each other."""
 
 
 class RLSSlipSlope:
@@ -45,7 +49,7 @@ class RLSSlipSlope:
 
     __slots__ = (
         "_lam", "_min_points", "_min_span", "_mu_max", "_mu_min", "_n", "_p0", "_p11",
-        "_p12", "_p22", "_t1", "_t2",
+        "_p12", "_p22", "_rss", "_t1", "_t2",
     )
 
     def __init__(
@@ -73,6 +77,7 @@ class RLSSlipSlope:
         self._p12 = 0.0
         self._p22 = self._p0
         self._n = 0
+        self._rss = 0.0
         self._mu_min = math.inf
         self._mu_max = -math.inf
 
@@ -95,6 +100,8 @@ class RLSSlipSlope:
         err = slip - (self._t1 * mu + self._t2)
         self._t1 += g1 * err
         self._t2 += g2 * err
+        # Residual sum of squares, updated from the a-priori error (exact for λ = 1).
+        self._rss = self._rss * self._lam + err * err * self._lam / denom
         # P ← (P − g·φᵀP)/λ written on the symmetric entries only, so P stays symmetric.
         inv_lam = 1.0 / self._lam
         p11 = (p11 - g1 * pf1) * inv_lam
@@ -127,4 +134,8 @@ class RLSSlipSlope:
         k = 1.0 / self._t1 if self._t1 > MIN_THETA1 else None
         trusted = (k is not None and k <= MAX_PLAUSIBLE_K and self._n >= self._min_points
                    and span >= self._min_span)
-        return SlopeEstimate(k=k, delta=self._t2, n_points=self._n, mu_span=span, trusted=trusted)
+        rel_se = math.inf
+        if k is not None and self._n > 2:
+            rel_se = math.sqrt(max(self._rss, 0.0) / (self._n - 2) * self._p11) / self._t1
+        return SlopeEstimate(k=k, delta=self._t2, n_points=self._n, mu_span=span,
+                             trusted=trusted, rel_se=rel_se)

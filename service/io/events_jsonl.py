@@ -1,14 +1,24 @@
 """The events JSONL file of ``replay --events``: one object per finished braking maneuver per
-braked wheel.
+braked wheel (``"kind": "wheel"``), then one per vehicle maneuver (``"kind": "vehicle"``), the
+fused verdict the frame publishes.
 
-Contract (every key always present; ``null`` where a value does not exist):
-``t_start``, ``t_end`` (log timestamps, s), ``wheel`` (``FL``/``FR``/``RL``/``RR``),
+Wheel objects (every key always present; ``null`` where a value does not exist):
+``kind``, ``t_start``, ``t_end`` (log timestamps, s), ``wheel`` (``FL``/``FR``/``RL``/``RR``),
 ``friction_demand`` (|µ| reached while stable), ``k`` (slope at µcut; null if µcut was not
 reached), ``k_trusted``, ``k_ref`` (the k* it was compared with), ``ratio`` (k / k_ref; null
 unless k is trusted), ``friction_class`` (``high``/``reduced``/``low``/``not_available``),
 ``basis`` (``ratio``/``demand``/``limit``/null), ``qualifier`` (of the frame published when
 the maneuver was recognised as finished), ``calibration_admitted``, ``n_points``,
-``unstable``, ``end_reason``.
+``unstable``, ``end_reason``, ``k_light`` (slope at the light tier's µcut, null if not
+reached), ``k_rel_se`` (relative standard error of ``k``).
+
+Vehicle objects: ``kind``, ``t_start``, ``t_end``, ``wheel`` (always null), ``wheels`` (used in
+the ratio), ``outliers`` (left out), ``friction_class``, ``basis`` (``ratio``/``light_ratio``/
+``demand``/``limit``/null), ``mu_cut`` (tier of the ratio), ``ratio``, ``k``, ``k_ref`` (k* of
+that tier), ``friction_demand`` (vehicle demand), ``plausible``, ``problem`` (the likely cause
+when not plausible), ``unstable_wheels``, ``calibration_admitted``, ``k_star_before``,
+``k_star_after`` (main tier), ``tyre_change`` (the change detector restarted the reference),
+``per_wheel`` (wheel → {k, k_ref, k_light, demand, unstable}), ``qualifier``, ``n_points``.
 """
 
 from __future__ import annotations
@@ -18,7 +28,7 @@ import math
 from types import TracebackType
 from typing import IO, Any
 
-from service.core.estimator import ManeuverRecord
+from service.core.estimator import ManeuverRecord, VehicleRecord
 from service.core.qualifier import Qualifier
 
 
@@ -36,7 +46,9 @@ def event_dict(record: ManeuverRecord, qualifier: Qualifier) -> dict[str, Any]:
     ratio = est.ratio if est is not None else (
         k / record.k_ref if trusted and k is not None and record.k_ref > 0 else None
     )
+    light = r.k_light
     return {
+        "kind": "wheel",
         "t_start": _num(r.t_start),
         "t_end": _num(r.t_end),
         "wheel": r.wheel.upper(),
@@ -53,6 +65,48 @@ def event_dict(record: ManeuverRecord, qualifier: Qualifier) -> dict[str, Any]:
         "n_points": r.n_points,
         "unstable": r.unstable,
         "end_reason": str(r.end_reason),
+        "k_light": _num(light.k) if light is not None and light.trusted else None,
+        "k_rel_se": _num(fit.rel_se) if fit is not None else None,
+    }
+
+
+def vehicle_event_dict(record: VehicleRecord, qualifier: Qualifier) -> dict[str, Any]:
+    """The JSON object of one vehicle maneuver (see the module docstring)."""
+    e = record.estimate
+    per_wheel = {}
+    for r in record.wheels:
+        fit, light = r.k_cut, r.k_light
+        per_wheel[r.wheel.upper()] = {
+            "k": _num(fit.k) if fit is not None and fit.trusted else None,
+            "k_ref": _num(record.k_refs.get(r.wheel)),
+            "k_light": _num(light.k) if light is not None and light.trusted else None,
+            "demand": _num(r.demand),
+            "unstable": r.unstable,
+        }
+    return {
+        "kind": "vehicle",
+        "t_start": _num(e.t_start),
+        "t_end": _num(e.t_end),
+        "wheel": None,
+        "wheels": [w.upper() for w in e.wheels],
+        "outliers": [w.upper() for w in e.outliers],
+        "friction_class": e.friction_class.name.lower(),
+        "basis": e.basis,
+        "mu_cut": e.mu_cut,
+        "ratio": _num(e.ratio),
+        "k": _num(e.k),
+        "k_ref": _num(e.k_star),
+        "friction_demand": _num(e.demand),
+        "plausible": e.plausible,
+        "problem": e.problem,
+        "unstable_wheels": [w.upper() for w in e.unstable_wheels],
+        "calibration_admitted": record.calibration_admitted,
+        "k_star_before": _num(record.k_star_before),
+        "k_star_after": _num(record.k_star_after),
+        "tyre_change": record.tyre_change,
+        "per_wheel": per_wheel,
+        "qualifier": qualifier.name,
+        "n_points": e.n_points,
     }
 
 
@@ -66,6 +120,14 @@ class EventsWriter:
     def write(self, record: ManeuverRecord, qualifier: Qualifier) -> dict[str, Any]:
         """Append one event; returns its object."""
         obj = event_dict(record, qualifier)
+        self._stream.write(json.dumps(obj, allow_nan=False) + "\n")
+        self._stream.flush()
+        self.count += 1
+        return obj
+
+    def write_vehicle(self, record: VehicleRecord, qualifier: Qualifier) -> dict[str, Any]:
+        """Append one vehicle event; returns its object."""
+        obj = vehicle_event_dict(record, qualifier)
         self._stream.write(json.dumps(obj, allow_nan=False) + "\n")
         self._stream.flush()
         self.count += 1

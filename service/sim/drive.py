@@ -13,7 +13,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import can
@@ -75,6 +75,7 @@ class ManeuverTruth:
     locked: bool = False
     peak_demand_target: float = 0.0
     braked_wheels: list[str] = field(default_factory=list)
+    tyre_set: int = 0
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of the truth file."""
@@ -91,6 +92,7 @@ class ManeuverTruth:
             "demand_target": round(self.peak_demand_target, 6),
             "locked": self.locked,
             "braked_wheels": [w.upper() for w in self.braked_wheels],
+            "tyre_set": self.tyre_set,
         }
 
 
@@ -171,13 +173,14 @@ class Simulator:
                     abs_now = False
                     for i in braked:
                         mu_i = -shares[i] * total / loads[i]
-                        slip = tire.slip_for_mu(mu_i) if -mu_i < cfg.abs_threshold * (
-                            tire.peak_mu) else None
+                        tire_i = wheel_tires[i] if wheel_tires is not None else tire
+                        slip = tire_i.slip_for_mu(mu_i) if -mu_i < cfg.abs_threshold * (
+                            tire_i.peak_mu) else None
                         if slip is None:  # ABS: slip cycles around the peak
                             abs_now = True
                             cyc = 0.5 - 0.5 * math.cos(2.0 * math.pi * abs_phase)
-                            slip = -tire.peak_slip * (0.9 + 0.9 * cyc)
-                            mu_i = tire.mu(slip)
+                            slip = -tire_i.peak_slip * (0.9 + 0.9 * cyc)
+                            mu_i = tire_i.mu(slip)
                         slips[i] = slip
                         forces[i] = mu_i * loads[i]
                         if i == 0 and not abs_now and -mu_i > truth.demand_reached:
@@ -225,8 +228,17 @@ class Simulator:
             flush(t - 0.05)  # every frame sent before this has arrived, jitter included
 
         maneuvers = self.program.maneuvers
+        factors = self.program.wheel_stiffness
+        wheel_tires: list[TireCurve] | None = None
         for n, m in enumerate(maneuvers):
             tire = make_tire(m.surface, cfg.tire_model)
+            wheel_tires = None
+            if any(f != 1.0 for f in factors):
+                wheel_tires = [
+                    make_tire(replace(m.surface, stiffness=m.surface.stiffness * f),
+                              cfg.tire_model)
+                    for f in factors
+                ]
             # Back up to speed, cruise, then brake.
             advance(120.0, None, m.v_start_mps, tire, None)
             advance(m.cruise_s, None, None, tire, None)
@@ -275,5 +287,6 @@ class Simulator:
             t_start=t_start,
             peak_demand_target=m.peak_demand,
             braked_wheels=wheels,
+            tyre_set=m.tyre_set,
         )
 

@@ -36,6 +36,8 @@ class BrakeManeuver:
     release_s: float = 0.6
     v_start_mps: float = 25.0
     cruise_s: float = 2.0
+    tyre_set: int = 0
+    """Which set of tyres the car is on (a change of tyre starts a new set)."""
 
     @property
     def duration_s(self) -> float:
@@ -75,3 +77,6 @@ class Program:
     brake_share: tuple[float, float, float, float]
     ground_speed_sensor: bool
     style: DrivingStyle = DrivingStyle()
+    wheel_stiffness: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    """Per-wheel factor on the tyre's stiffness (fl, fr, rl, rr): different tyres or
+    pressures front and rear. The truth's k is that of the front-left tyre."""

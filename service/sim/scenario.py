@@ -8,11 +8,18 @@
   for the velocity.
 - ``drift``: dry road only while the tire's slope falls from about 30 to 15 over the drive
   (pressure loss, wear; figure 5.8), to exercise the self-calibration of k*.
+- ``fourwheel``: a production car: four-wheel braking with a front bias drawn per drive
+  (front share 0.30-0.38 per wheel), rear tyres 5-15 % softer than the fronts, an independent
+  ground-speed sensor; blocks of dry, wet and soapy road; demands 0.2-0.85 and speeds
+  12-32 m/s, so that many brakes are light.
+- ``swap``: the same car; after 40 % of the drive its tyres are swapped for a set 30 % softer
+  (winter tyres), dry and soapy blocks on both sets.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
@@ -87,10 +94,76 @@ def drift(n: int | None, rng: np.random.Generator) -> Program:
     return Program("drift", tuple(maneuvers), "front_left", FRONT_LEFT_SHARE, False)
 
 
+def _production_maneuver(
+    index: int, surface: str, rng: np.random.Generator, stiffness_factor: float = 1.0
+) -> BrakeManeuver:
+    """A brake of everyday driving: demand 0.2-0.85, speed 12-32 m/s, ramps of 1.5-4 s."""
+    sample = sample_surface(SURFACES[surface], rng, stiffness_factor)
+    return BrakeManeuver(
+        index=index,
+        surface=sample,
+        peak_demand=float(rng.uniform(0.2, 0.85)),
+        ramp_s=float(rng.uniform(1.5, 4.0)),
+        hold_s=float(rng.uniform(0.3, 1.0)),
+        release_s=0.6,
+        v_start_mps=float(rng.uniform(12.0, 32.0)),
+        cruise_s=float(rng.uniform(1.5, 3.0)),
+    )
+
+
+def _production_car(rng: np.random.Generator) -> tuple[tuple[float, float, float, float],
+                                                        tuple[float, float, float, float]]:
+    """Brake shares (front bias drawn per drive) and per-wheel tyre factors (rears softer)."""
+    front = float(rng.uniform(0.30, 0.38))
+    rear = 0.5 - front
+    rear_tyre = float(rng.uniform(0.85, 0.95))
+    return (front, front, rear, rear), (1.0, 1.0, rear_tyre, rear_tyre)
+
+
+def _blocks(count: int, rng: np.random.Generator, slippery: tuple[str, ...],
+            factor: Callable[[int], float]) -> list[BrakeManeuver]:
+    maneuvers: list[BrakeManeuver] = []
+    dry = True
+    while len(maneuvers) < count:
+        block = int(rng.integers(5, 11)) if dry else int(rng.integers(3, 7))
+        for _ in range(min(block, count - len(maneuvers))):
+            surface = "dry" if dry else str(rng.choice(list(slippery)))
+            i = len(maneuvers)
+            maneuvers.append(_production_maneuver(i, surface, rng, factor(i)))
+        dry = not dry
+    return maneuvers
+
+
+def fourwheel(n: int | None, rng: np.random.Generator) -> Program:
+    """A production car: four braked wheels, front-biased shares, softer rear tyres."""
+    count = 60 if n is None else n
+    shares, tyres = _production_car(rng)
+    maneuvers = _blocks(count, rng, ("wet", "soapy", "soapy"), lambda i: 1.0)
+    return Program("fourwheel", tuple(maneuvers), "four_wheel", shares, True,
+                   wheel_stiffness=tyres)
+
+
+SWAP_AT = 0.4
+"""Fraction of the ``swap`` drive after which the tyres change."""
+SWAP_FACTOR = 0.7
+
+
+def swap(n: int | None, rng: np.random.Generator) -> Program:
+    """The production car; its tyres are changed for a 30 % softer set at 40 % of the drive."""
+    count = 100 if n is None else n
+    shares, tyres = _production_car(rng)
+    at = round(SWAP_AT * count)
+    maneuvers = _blocks(count, rng, ("soapy",), lambda i: SWAP_FACTOR if i >= at else 1.0)
+    maneuvers = [replace(m, tyre_set=1) if m.index >= at else m for m in maneuvers]
+    return Program("swap", tuple(maneuvers), "four_wheel", shares, True, wheel_stiffness=tyres)
+
+
 SCENARIOS: dict[str, Callable[[int | None, np.random.Generator], Program]] = {
     "thesis": thesis,
     "mixed": mixed,
     "drift": drift,
+    "fourwheel": fourwheel,
+    "swap": swap,
 }
 
 MAX_MANEUVERS = 100_000

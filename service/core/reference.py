@@ -1,0 +1,279 @@
+"""The dry-road reference k* of a vehicle: robust self-calibration, a change-of-tyre detector and
+the per-wheel factors (thesis section 5.5.3, extended to four braked wheels).
+
+The thesis calibrates k* from the pooled points of the last ten maneuvers that proved a
+high-friction road (|µ| ≥ µcal). On a production car that has three weaknesses, each measured
+on the simulator (``docs/results/production.md``):
+
+- **One brake moves it too far.** With one or two brakes in the pool, k* is their k; a noisy
+  brake moved a wheel's k* by 15 %. Here each proven maneuver contributes one value, log k, and
+  k* is their mean after winsorising at ±2.5 robust scatters around the median (scale
+  1.4826·MAD, never below ``scatter_floor``): one brake can move k* by at most 2.5·scale / n.
+  Until three values are in, the factory value counts as one more value, winsorised likewise.
+- **A change of tyre takes the whole buffer to follow.** A two-sided CUSUM (Page's test, as in
+  Gustafsson's slip-slope monitoring) on the standardised residuals z = (log k − log k*)/scale
+  of proven brakes raises an alarm when g = Σ(|z| − drift) exceeds ``change_threshold``; the
+  reference then restarts from the brakes that raised it.
+- **Axles differ.** Brake share, load-dependent rolling radius and tyres give each wheel its
+  own k. Each wheel i carries a log factor bᵢ against the vehicle scale, learned from every
+  plausible maneuver in which two or more wheels gave a trusted k (the ratio between wheels on
+  one road does not depend on the road, so this is safe on any surface): k*ᵢ = k*·e^{bᵢ}.
+
+Everything is in log k, so scatters are relative (0.03 = 3 %).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+WINSOR = 2.5
+"""Values further than this many robust scatters from the median are pulled in to it."""
+PRIOR_UNTIL = 3
+"""The factory value counts as one value while fewer than this many brakes are buffered."""
+MAD_TO_SIGMA = 1.4826
+
+
+@dataclass(frozen=True)
+class ReferenceSlope:
+    """k* of one tier with where it came from.
+
+    ``source`` is ``"factory"`` (no proven brake yet) or ``"adaptive"``; ``n_maneuvers`` the
+    proven brakes it is formed from; ``scatter`` the robust relative scatter of their k;
+    ``changes`` how many changes of tyre have restarted it.
+    """
+
+    k_star: float
+    source: str
+    n_maneuvers: int
+    scatter: float
+    changes: int
+
+
+@dataclass(frozen=True)
+class CalibrationUpdate:
+    """What adding one proven brake did: k* before and after, and whether it was a change."""
+
+    k_before: float
+    k_after: float
+    changed: bool
+    z: float
+
+
+def _median(xs: Sequence[float]) -> float:
+    s = sorted(xs)
+    n = len(s)
+    mid = n // 2
+    return s[mid] if n % 2 else 0.5 * (s[mid - 1] + s[mid])
+
+
+class TierReference:
+    """k* for one µcut tier from the log k of recent demand-proven brakes.
+
+    Args:
+        capacity: brakes kept (the oldest leaves first).
+        k_factory: the reference before any proven brake, µ per unit slip.
+        scatter_floor: smallest relative scatter assumed.
+        change_threshold, change_drift: the CUSUM's alarm level and allowance, in scatters.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        k_factory: float,
+        scatter_floor: float = 0.03,
+        change_threshold: float = 6.0,
+        change_drift: float = 0.5,
+    ) -> None:
+        if capacity < 1:
+            raise ValueError("capacity must be at least 1")
+        if not (k_factory > 0.0 and math.isfinite(k_factory)):
+            raise ValueError("the factory k* must be a positive number")
+        self.capacity = capacity
+        self.k_factory = k_factory
+        self._floor = scatter_floor
+        self._threshold = change_threshold
+        self._drift = change_drift
+        self._values: deque[float] = deque(maxlen=capacity)
+        # CUSUM sums and the values that built them (the new tyre's evidence on an alarm).
+        self._g_pos = 0.0
+        self._g_neg = 0.0
+        self._run_pos: list[float] = []
+        self._run_neg: list[float] = []
+        self.changes = 0
+        self._reference = self._compute()
+
+    # -- queries -----------------------------------------------------------------------------
+
+    @property
+    def reference(self) -> ReferenceSlope:
+        """The k* in force."""
+        return self._reference
+
+    @property
+    def k_star(self) -> float:
+        """The k* in force, µ per unit slip."""
+        return self._reference.k_star
+
+    @property
+    def fill(self) -> float:
+        """Fraction of the buffer holding brakes, 0-1."""
+        return len(self._values) / self.capacity
+
+    @property
+    def values(self) -> tuple[float, ...]:
+        """The buffered log k, oldest first."""
+        return tuple(self._values)
+
+    # -- updates -----------------------------------------------------------------------------
+
+    def add(self, k: float) -> CalibrationUpdate:
+        """Admit the k of one demand-proven brake (µ per unit slip, > 0)."""
+        if not (k > 0.0 and math.isfinite(k)):
+            raise ValueError(f"k must be a positive number, got {k}")
+        x = math.log(k)
+        before = self._reference
+        z = (x - math.log(before.k_star)) / before.scatter
+        changed = False
+        if len(self._values) >= PRIOR_UNTIL:
+            # Page's two-sided CUSUM on the standardised residual.
+            self._g_pos = max(0.0, self._g_pos + z - self._drift)
+            self._g_neg = max(0.0, self._g_neg - z - self._drift)
+            self._run_pos = [*self._run_pos, x] if self._g_pos > 0.0 else []
+            self._run_neg = [*self._run_neg, x] if self._g_neg > 0.0 else []
+            if self._g_pos > self._threshold or self._g_neg > self._threshold:
+                run = self._run_pos if self._g_pos > self._threshold else self._run_neg
+                self._restart(run)
+                changed = True
+        if not changed:
+            self._values.append(x)
+        self._reference = self._compute()
+        return CalibrationUpdate(before.k_star, self._reference.k_star, changed, z)
+
+    def _restart(self, evidence: Iterable[float]) -> None:
+        self._values = deque(list(evidence)[-self.capacity :], maxlen=self.capacity)
+        self._g_pos = self._g_neg = 0.0
+        self._run_pos = []
+        self._run_neg = []
+        self.changes += 1
+
+    def restart_from(self, k_values: Iterable[float]) -> None:
+        """Restart from these brakes' k (another tier detected a change of tyre)."""
+        self._restart(math.log(k) for k in k_values if k > 0.0 and math.isfinite(k))
+        self._reference = self._compute()
+
+    def _compute(self) -> ReferenceSlope:
+        vals = list(self._values)
+        n = len(vals)
+        if n == 0:
+            return ReferenceSlope(self.k_factory, "factory", 0, self._floor, self.changes)
+        pool = vals + ([math.log(self.k_factory)] if n < PRIOR_UNTIL and not self.changes
+                       else [])
+        centre = _median(pool)
+        scale = self._floor
+        if n >= PRIOR_UNTIL:
+            mad = _median([abs(v - centre) for v in vals])
+            scale = max(self._floor, MAD_TO_SIGMA * mad)
+        lo, hi = centre - WINSOR * scale, centre + WINSOR * scale
+        mean = sum(min(max(v, lo), hi) for v in pool) / len(pool)
+        return ReferenceSlope(math.exp(mean), "adaptive", n, scale, self.changes)
+
+    # -- persistence -------------------------------------------------------------------------
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """State for persistence (see :mod:`service.io.state_file`)."""
+        return {
+            "k_star": self._reference.k_star,
+            "source": self._reference.source,
+            "log_k": list(self._values),
+            "changes": self.changes,
+            "cusum": [self._g_pos, self._g_neg, list(self._run_pos), list(self._run_neg)],
+        }
+
+    def load_json_dict(self, data: Mapping[str, Any]) -> None:
+        """Restore from :meth:`to_json_dict` output; raises ``ValueError``/``TypeError``/
+        ``KeyError`` on malformed data (the reference is unchanged then)."""
+        vals = [_log_k(v) for v in data["log_k"]]
+        changes = int(data.get("changes", 0))
+        if changes < 0:
+            raise ValueError("changes must be >= 0")
+        cusum = data.get("cusum", [0.0, 0.0, [], []])
+        g_pos, g_neg = float(cusum[0]), float(cusum[1])
+        if not (0.0 <= g_pos < 1e6 and 0.0 <= g_neg < 1e6):
+            raise ValueError("CUSUM sums out of range")
+        run_pos = [_log_k(v) for v in cusum[2]]
+        run_neg = [_log_k(v) for v in cusum[3]]
+        self._values = deque(vals[-self.capacity :], maxlen=self.capacity)
+        self.changes = changes
+        self._g_pos, self._g_neg = g_pos, g_neg
+        self._run_pos, self._run_neg = run_pos, run_neg
+        self._reference = self._compute()
+
+
+def _log_k(v: Any) -> float:
+    x = float(v)
+    if not -5.0 < x < 10.0:  # k between 0.007 and 22,000: anything else is not a slope
+        raise ValueError(f"log k {v!r} is out of range")
+    return x
+
+
+class WheelFactors:
+    """Per-wheel log factors bᵢ of k against the vehicle scale (k*ᵢ = k*·e^{bᵢ}).
+
+    Fitted online to the two-way model log kₘᵢ = aₘ + bᵢ (maneuver m, wheel i): for each
+    maneuver aₘ is the mean of log kⱼ − bⱼ over its wheels, and each bᵢ moves towards
+    log kᵢ − aₘ by a running mean over the last ``window`` maneuvers. The changes are
+    re-centred over the maneuver's wheels so that Σbᵢ stays fixed (a and b are identifiable
+    only up to a constant; the vehicle scale is that of the wheels' mean).
+    """
+
+    def __init__(self, wheels: Sequence[str], window: int = 20) -> None:
+        if window < 1:
+            raise ValueError("window must be at least 1")
+        self._window = window
+        self.offsets: dict[str, float] = dict.fromkeys(wheels, 0.0)
+        self.counts: dict[str, int] = dict.fromkeys(wheels, 0)
+
+    def factor(self, wheel: str) -> float:
+        """e^{bᵢ}: the wheel's k relative to the vehicle scale."""
+        return math.exp(self.offsets.get(wheel, 0.0))
+
+    def normalised_log_k(self, wheel: str, k: float) -> float:
+        """log k − bᵢ: the wheel's k on the vehicle scale."""
+        return math.log(k) - self.offsets.get(wheel, 0.0)
+
+    def update(self, ks: Mapping[str, float]) -> None:
+        """Learn from one maneuver's trusted k per wheel (needs two wheels or more)."""
+        wheels = [w for w in ks if w in self.offsets and ks[w] > 0.0 and math.isfinite(ks[w])]
+        if len(wheels) < 2:
+            return
+        a = sum(math.log(ks[w]) - self.offsets[w] for w in wheels) / len(wheels)
+        steps = {}
+        for w in wheels:
+            self.counts[w] += 1
+            gain = 1.0 / min(self.counts[w], self._window)
+            steps[w] = gain * (math.log(ks[w]) - a - self.offsets[w])
+        mean_step = sum(steps.values()) / len(steps)
+        for w in wheels:
+            self.offsets[w] += steps[w] - mean_step
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """State for persistence."""
+        return {"offsets": dict(self.offsets), "counts": dict(self.counts)}
+
+    def load_json_dict(self, data: Mapping[str, Any]) -> None:
+        """Restore from :meth:`to_json_dict` output (unknown wheels are ignored)."""
+        offsets = {str(w): float(b) for w, b in data["offsets"].items()}
+        counts = {str(w): int(c) for w, c in data["counts"].items()}
+        for w, b in offsets.items():
+            if not -1.0 <= b <= 1.0:
+                raise ValueError(f"factor of wheel {w} ({b!r}) is out of range")
+        for w, c in counts.items():
+            if c < 0:
+                raise ValueError(f"count of wheel {w} is negative")
+        for w in self.offsets:
+            self.offsets[w] = offsets.get(w, 0.0)
+            self.counts[w] = counts.get(w, 0)
