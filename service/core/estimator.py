@@ -45,6 +45,8 @@ from service.core.smoothing import local_poly_taps
 
 MAX_SPEED_MPS = 150.0
 """Wheel and vehicle speeds outside [0, 150) m/s are sensor faults."""
+LIGHT_MIN_CALIBRATION = 3
+"""Proven brakes the light tier's reference needs before it gives verdicts."""
 CALIBRATION_FORMAT = 2
 """Layout of :meth:`FrictionEstimator.calibration_payload` (1: per-wheel point buffers)."""
 MAX_ACCEL_MPS2 = 15.0
@@ -555,9 +557,12 @@ class FrictionEstimator:
         if self._light_cut is not None:
             light = fuse(wheel_ratios({r.wheel: r.k_light for r in stable}, refs_light), tol,
                          n_light)
+        # The light tier has no thesis value to start from (k at 0.25 sits above k at 0.4 by
+        # the secant effect): it gives verdicts only once proven brakes have calibrated it.
+        light_ready = self.light_reference.reference.n_maneuvers >= LIGHT_MIN_CALIBRATION
         est = classify_vehicle(
-            results, demand, main, light, k_main, k_light, cfg.maneuver.mu_cut,
-            self._light_cut, abs_reported, cfg.classifier,
+            results, demand, main, light if light_ready else None, k_main, k_light,
+            cfg.maneuver.mu_cut, self._light_cut, abs_reported, cfg.classifier,
         )
         if est.friction_class is not FrictionClass.NOT_AVAILABLE or not est.plausible:
             self._last_vehicle = est

@@ -71,7 +71,7 @@ class FusedRatio:
     used: tuple[Wheel, ...]
     outliers: tuple[Wheel, ...]
     spread: float
-    """max − min of log rᵢ over every trusted wheel (before outliers are dropped)."""
+    """max − min of log rᵢ over the used wheels."""
     n_points: int
 
 
@@ -149,7 +149,7 @@ def fuse(ratios: Sequence[WheelRatio], tolerance: float, n_points: Mapping[Wheel
     outliers = tuple(r.wheel for r in ratios if abs(r.log_ratio - median) > tolerance)
     total = sum(r.weight for r in used)
     log_r = sum(r.weight * r.log_ratio for r in used) / total
-    spread = max(r.log_ratio for r in ratios) - min(r.log_ratio for r in ratios)
+    spread = max(r.log_ratio for r in used) - min(r.log_ratio for r in used)
     return FusedRatio(
         math.exp(log_r), tuple(r.wheel for r in used), outliers, spread,
         sum(n_points.get(r.wheel, 0) for r in used),
@@ -181,7 +181,10 @@ def plausibility_problem(
                     "wheels that are braked?), vehicle.effective_radius_m and the wheel mapping"
                 )
     for fused in tiers:
-        if fused is not None and fused.spread > cfg.max_wheel_spread:
+        # One outlier among agreeing wheels is left out; no majority, or a spread beyond the
+        # wheels' scatter among the rest, means the inputs do not fit the car.
+        if fused is not None and (fused.spread > cfg.max_wheel_spread
+                                  or (fused.outliers and len(fused.outliers) >= len(fused.used))):
             return (
                 f"braked wheels disagree by {100.0 * (math.exp(fused.spread) - 1.0):.0f} % in k: "
                 "check the wheel mapping (can.wheels), braking.brake_share and "
