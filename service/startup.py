@@ -6,6 +6,7 @@ always gives the same filter taps and the same calibration.
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,8 +14,10 @@ from service.can.mapping import InputMapping, OutputSpec, build_input_mapping, b
 from service.config import Config
 from service.core.estimator import FrictionEstimator
 from service.core.ofd import OFDDesign
+from service.errors import ConfigError, InputDataError
 from service.io.config_file import resolve_path
-from service.io.state_file import load_state
+from service.io.paths import file_identity
+from service.io.state_file import LoadResult, LoadStatus, load_state
 from service.io.tap_cache import TapCache
 from service.processor import FrameProcessor
 
@@ -31,6 +34,8 @@ class Startup:
     state_path: Path
     state_restored: bool
     warnings: tuple[str, ...]
+    state_load: LoadResult | None = None
+    """What reading the state file found (``None``: not read)."""
 
 
 def build_estimator(
@@ -40,12 +45,24 @@ def build_estimator(
     state_path: Path | None = None,
     use_state: bool = True,
     tap_cache_dir: Path | None = None,
+    own_state: bool = False,
+    not_state: Sequence[tuple[str, Path]] = (),
 ) -> Startup:
     """Taps from the cache (designing only on a miss), then the persisted calibration.
 
-    A missing state file is a normal first start; a corrupt one is set aside by
-    :func:`service.io.state_file.load_state` and start-up continues from factory values with
-    one warning.
+    A missing state file is a normal first start. What happens to one that cannot be used
+    depends on whose it is:
+
+    * ``own_state`` (the daemon, its ``files.state_file`` or ``run --state``): a corrupt file
+      is set aside by :func:`service.io.state_file.load_state` and start-up continues from
+      factory values with one warning; an unreadable one, or one that is not a regular file,
+      stays where it is (``Startup.state_load`` says so: the daemon must not save over it).
+      ``not_state`` lists ``(label, path)`` of the inputs the state file must not be (the
+      configuration, the DBC files): one of them as the state file is a ConfigError, before
+      anything is read.
+    * otherwise (offline commands): the file is only read. Unreadable, not a regular file or
+      not a valid state document: :class:`~service.errors.InputDataError` (exit 65) naming it;
+      the file is left untouched.
     """
     cache_dir = tap_cache_dir or resolve_path(config_path, config.files.tap_cache_dir)
     design, source = TapCache(cache_dir).get_or_design(config.estimator.differentiator)
@@ -53,8 +70,13 @@ def build_estimator(
     warnings: list[str] = []
     restored = False
     path = state_path or resolve_path(config_path, config.files.state_file)
+    loaded: LoadResult | None = None
     if use_state:
-        loaded = load_state(path)
+        if own_state:
+            _refuse_input_as_state(path, [("configuration", config_path), *not_state])
+        loaded = load_state(path, set_aside=own_state)
+        if not own_state and loaded.status not in (LoadStatus.LOADED, LoadStatus.MISSING):
+            raise InputDataError(f"{path}: {loaded.problem}; the file is left untouched")
         if loaded.warning:
             warnings.append(loaded.warning)
         if loaded.payload is not None:
@@ -62,7 +84,19 @@ def build_estimator(
             restored = True
     for w in warnings:
         log.warning("%s", w)
-    return Startup(estimator, design, source, path, restored, tuple(warnings))
+    return Startup(estimator, design, source, path, restored, tuple(warnings), loaded)
+
+
+def _refuse_input_as_state(path: Path, inputs: Sequence[tuple[str, Path | None]]) -> None:
+    """The daemon sets a corrupt state file aside and replaces it: it must not be one of its
+    own inputs (``files.state_file: config.yaml`` would rename the configuration away)."""
+    identity = file_identity(path)
+    if identity is None:
+        return
+    for label, other in inputs:
+        if other is not None and file_identity(other) == identity:
+            raise ConfigError([f"files.state_file: {path} is the same file as the {label} "
+                               f"{other}; refusing to use it as the calibration state"])
 
 
 @dataclass(frozen=True)
@@ -84,9 +118,12 @@ def build_pipeline(
     use_state: bool = True,
     tap_cache_dir: Path | None = None,
     channel: str | None = None,
+    own_state: bool = False,
 ) -> Pipeline:
     """The estimator (as :func:`build_estimator`), the input mapping and the output encoder:
     everything between received frames and published frames, for the daemon and ``replay``.
+    ``own_state``: as for :func:`build_estimator` (the DBC files are inputs the state file must
+    not be).
 
     Raises:
         ConfigError: the role mapping does not match the DBC files (one line per problem).
@@ -95,7 +132,8 @@ def build_pipeline(
     output = build_output_spec(config, config_path)
     start = build_estimator(
         config, config_path, state_path=state_path, use_state=use_state,
-        tap_cache_dir=tap_cache_dir,
+        tap_cache_dir=tap_cache_dir, own_state=own_state,
+        not_state=[("DBC", mapping.database.path), ("output DBC", output.database.path)],
     )
     warnings = [w for w in (mapping.database.warning, output.database.warning) if w]
     for w in warnings:

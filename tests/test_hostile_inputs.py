@@ -362,6 +362,17 @@ def test_outputs_that_cannot_be_created(tmp_path: Path, capsys: pytest.CaptureFi
     assert expected in _one_line_naming(err, path)
 
 
+def test_state_that_is_not_a_calibration(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """``--state`` is an input: not a calibration is bad input data (65), the file stays (it
+    was a usage error, 2, and the file was renamed to ``state.json.corrupt-1``)."""
+    state = tmp_path / "state.json"
+    state.write_text("{}")
+    rc, err, _ = _replay(capsys, DRIVE, "--state", state)
+    assert rc == 65 and "invalid calibration state" in _one_line_naming(err, state)
+    assert state.read_text() == "{}"
+
+
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
 @pytest.mark.parametrize(("option", "name"), [
     ("--events", "ev.jsonl"), ("--csv", "s.csv"), ("--output-log", "out.log"),
@@ -382,10 +393,6 @@ def test_usage_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     rc, err, _ = _replay(capsys, tmp_path / "drive.pcap")
     assert rc == 2 and "unknown CAN log format '.pcap'" in _one_line_naming(
         err, tmp_path / "drive.pcap")
-    state = tmp_path / "state.json"
-    state.write_text("{}")
-    rc, err, _ = _replay(capsys, DRIVE, "--state", state)
-    assert rc == 2 and "no usable calibration" in err[-1]
     with pytest.raises(SystemExit) as info:
         main(["replay", str(DRIVE), "--no-such-option"])
     assert info.value.code == 2

@@ -21,7 +21,7 @@ import pytest
 
 from service.core.calibration import CalibrationBuffer
 from service.errors import StateError
-from service.io.state_file import LoadResult, load_state, write_state
+from service.io.state_file import LoadResult, LoadStatus, load_state, write_state
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -84,7 +84,7 @@ def test_overwrite_replaces_previous_version(tmp_path: Path) -> None:
 
 def test_mode_is_private(tmp_path: Path) -> None:
     path = tmp_path / "state.json"
-    path.write_text("old")
+    write_state(path, {"old": 1})
     path.chmod(0o644)
     write_state(path, PAYLOAD)
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
@@ -206,7 +206,8 @@ def test_temporary_file_of_a_live_writer_is_kept(tmp_path: Path) -> None:
 
 
 def test_missing_file_is_a_normal_first_start(tmp_path: Path) -> None:
-    assert load_state(tmp_path / "state.json") == LoadResult(None, None, None)
+    assert load_state(tmp_path / "state.json") == LoadResult(
+        None, None, None, LoadStatus.MISSING)
     assert _names(tmp_path) == []
 
 
@@ -244,7 +245,7 @@ def test_corrupt_file_is_reported_and_quarantined(
 ) -> None:
     path = tmp_path / "state.json"
     path.write_bytes(content)
-    result = load_state(path)
+    result = load_state(path, set_aside=True)  # the daemon's own file
     assert result.payload is None
     assert result.warning is not None
     assert str(path) in result.warning
@@ -259,9 +260,9 @@ def test_corrupt_file_is_reported_and_quarantined(
 def test_second_corruption_gets_next_number(tmp_path: Path) -> None:
     path = tmp_path / "state.json"
     path.write_bytes(b"first")
-    assert load_state(path).quarantined == tmp_path / "state.json.corrupt-1"
+    assert load_state(path, set_aside=True).quarantined == tmp_path / "state.json.corrupt-1"
     path.write_bytes(b"second")
-    result = load_state(path)
+    result = load_state(path, set_aside=True)
     assert result.quarantined == tmp_path / "state.json.corrupt-2"
     assert (tmp_path / "state.json.corrupt-1").read_bytes() == b"first"
     assert (tmp_path / "state.json.corrupt-2").read_bytes() == b"second"
@@ -275,7 +276,7 @@ def test_quarantine_failure_is_reported(tmp_path: Path, monkeypatch: pytest.Monk
     path = tmp_path / "state.json"
     path.write_bytes(b"garbage")
     monkeypatch.setattr(os, "rename", _failing(OSError(errno.EROFS, os.strerror(errno.EROFS))))
-    result = load_state(path)
+    result = load_state(path, set_aside=True)
     assert result.payload is None
     assert result.quarantined is None
     assert result.warning is not None

@@ -1,4 +1,9 @@
-"""``roadfriction design-filter``: design an Optimal FIR Derivative and report on it."""
+"""``roadfriction design-filter``: design an Optimal FIR Derivative and report on it.
+
+``--save`` merges into a tap file by writing a new one and renaming it over the old, so it
+refuses (73) a path that is not a regular file (``--save /dev/null`` would have replaced the
+device); ``--plot`` and ``--save`` may not be the same file.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from service.core.ofd import OFDDesign, design_ofd
-from service.errors import FilterDesignError, InputDataError, UsageError
+from service.errors import FilterDesignError, InputDataError, OutputError, UsageError
+from service.io.paths import OutputKind, PathGuard
 
 
 def add_subparser(sub: Any) -> None:
@@ -41,6 +47,9 @@ def run(args: argparse.Namespace) -> int:
     for name in ("d2", "sigma2"):
         if not math.isfinite(getattr(args, name)):
             raise UsageError(f"--{name} must be a finite number")
+    guard = PathGuard()
+    guard.output(args.save, "--save", OutputKind.REPLACE)
+    guard.output(args.plot, "--plot")
     try:
         design = design_ofd(args.length, args.d2, args.sigma2, args.delay)
     except FilterDesignError as exc:
@@ -108,6 +117,6 @@ def plot_design(design: OFDDesign, path: Path, sample_rate_hz: float = 1.0) -> N
     try:
         fig.savefig(path, dpi=100)
     except OSError as exc:
-        raise UsageError(f"{path}: cannot write plot: {exc.strerror or exc}") from None
+        raise OutputError(f"{path}: cannot write plot: {exc.strerror or exc}") from None
     finally:
         plt.close(fig)

@@ -3,6 +3,11 @@
 Prints one line (or JSON object) per braking maneuver that produced a wheel estimate, then the
 final verdict. The same start-up path as the daemon: cached taps, persisted calibration (only
 read, unless ``--save-state``).
+
+The state file (``--state``, else ``files.state_file`` of the configuration) is never renamed:
+missing means factory values; unreadable, not a regular file or not a calibration state is an
+error (65) and the file stays as it is. ``--save-state`` writes the calibration back to that
+file; it is refused (73) when the file is one of the other inputs.
 """
 
 from __future__ import annotations
@@ -17,8 +22,9 @@ from service.core.classifier import WheelEstimate
 from service.core.estimator import Verdict
 from service.errors import InputDataError
 from service.io.config_file import load_config
+from service.io.paths import OutputKind, PathGuard
 from service.io.sample_csv import BadLine, open_samples, read_samples
-from service.io.state_file import write_state
+from service.io.state_file import check_replaceable, write_state
 from service.startup import build_estimator
 
 
@@ -80,6 +86,13 @@ def run(args: argparse.Namespace) -> int:
     start = build_estimator(
         config, args.config, state_path=args.state, use_state=not args.factory
     )
+    if args.save_state:
+        guard = PathGuard()
+        guard.input(args.samples, "samples")
+        guard.input(args.config, "configuration")
+        guard.input(start.state_path, "--state")
+        guard.output(start.state_path, "--save-state", OutputKind.REPLACE, may_be="--state")
+        check_replaceable(start.state_path)  # with --factory it was not read
     est = start.estimator
     bad: list[BadLine] = []
     n = 0

@@ -9,6 +9,14 @@ frames, any python-can format; ``.log`` reads with ``cantools decode`` and ``can
 
 Calibration: factory k* unless ``--state FILE`` names a calibration to start from, so that a
 replay is reproducible; ``--save-state FILE`` writes the calibration reached at the end.
+``--state`` is only read: a file that is missing, unreadable or not a calibration state is an
+error (65) and stays as it is. ``--save-state`` replaces only a calibration state document (or
+creates the file).
+
+Files: no output may be an input (a log, the configuration, a DBC file, ``--state``; also not
+through a symbolic or hard link), two outputs may not be the same file, and no output replaces
+a block device or socket (``--save-state``: anything but a regular file); each is refused with
+one line, exit 73, before anything is written. ``--save-state`` may name the ``--state`` file.
 
 Channels: the daemon reads one interface, a log may hold several buses. ``--channel NAME``
 replays only the frames of that channel (python-can's ``Message.channel`` as text: ``can0`` in a
@@ -19,7 +27,8 @@ arrived on more than one channel one warning line names the channels and counts 
 the daemon's interface, not a channel of the recording.
 
 Exit status: 0; 65 when a file is not a log of its format (everything before it has been
-processed and every output written); 73 when an output cannot be created or written; 78 for a
+processed and every output written) or ``--state`` is not a usable calibration; 73 when an
+output cannot be created or written or is refused (above); 78 for a
 bad configuration; 2 for usage errors, and when ``--channel`` matched no frame of the logs
 (after the outputs are written). Garbled lines inside a log are reported
 (``FILE:line N: reason``) and skipped; they do not change the exit status.
@@ -37,11 +46,12 @@ from typing import Any, cast
 from can.io.generic import MessageWriter
 
 from service.cli.progress import Progress
-from service.errors import EX_USAGE, OutputError, UsageError
+from service.errors import EX_USAGE, InputDataError, OutputError, UsageError
 from service.io.can_log import NO_CHANNEL, channel_name, open_log_writer
 from service.io.config_file import load_config
 from service.io.events_jsonl import EventsWriter
-from service.io.state_file import write_state
+from service.io.paths import OutputKind, PathGuard
+from service.io.state_file import check_replaceable, write_state
 from service.io.timeseries_csv import TimeseriesWriter
 from service.replay import Replayer, ReplayResult
 from service.startup import Pipeline, build_pipeline
@@ -212,7 +222,8 @@ def run(args: argparse.Namespace) -> int:
         config, args.config, state_path=args.state, use_state=args.state is not None
     )
     if args.state is not None and not pipe.startup.state_restored:
-        raise UsageError(f"--state {args.state}: no usable calibration in that file")
+        raise InputDataError(f"--state {args.state}: no such calibration state file")
+    check_paths(args, pipe)
     progress = Progress("replay", stream=sys.stderr)
     if args.no_progress:
         progress.enabled = False
@@ -280,6 +291,30 @@ def run(args: argparse.Namespace) -> int:
         print(f"roadfriction: {res.fatal}", file=sys.stderr)
         return res.fatal.exit_code
     return code
+
+
+REPORT_FILES = ("index.md",)
+REPORT_SUFFIXES = (".png",)
+"""What ``--report DIR`` writes into DIR (``service.report``: ``index.md`` and the figures)."""
+
+
+def check_paths(args: argparse.Namespace, pipe: Pipeline) -> None:
+    """Refuse, before any output is opened, an output that would destroy an input or another
+    output, or replace what is not a regular file (:mod:`service.io.paths`; OutputError, 73)."""
+    guard = PathGuard()
+    for log in args.logs:
+        guard.input(log, "input log")
+    guard.input(args.config, "configuration")
+    guard.input(pipe.mapping.database.path, "DBC")
+    guard.input(pipe.output.database.path, "output DBC")
+    guard.input(args.state, "--state")
+    guard.output(args.output_log, "--output-log")
+    guard.output(args.events, "--events")
+    guard.output(args.csv, "--csv")
+    guard.output(args.save_state, "--save-state", OutputKind.REPLACE, may_be="--state")
+    guard.output_directory(args.report, "--report", REPORT_FILES, REPORT_SUFFIXES)
+    if args.save_state is not None:
+        check_replaceable(args.save_state)  # README.md: refused now, not after the replay
 
 
 def channel_warnings(res: ReplayResult) -> str | None:

@@ -6,8 +6,16 @@ its calibration in ``files.state_file``. Speaks sd_notify when ``$NOTIFY_SOCKET`
 (READY, STATUS, WATCHDOG, STOPPING). SIGTERM: flush state, exit 0; SIGHUP: reload the
 configuration (an invalid one is refused and the running one kept).
 
+Calibration state: a corrupt state file is set aside as ``*.corrupt-N`` (one warning) and the
+daemon starts from factory values. One that cannot be read (permission, I/O error) or is not a
+regular file is left alone and never saved over: STATUS= says ``state NOT SAVED (unreadable:
+EACCES)``, each save tries to read it again and restores it once it reads. ``--reset-state``
+allows replacing such a file (a readable calibration is still restored; a directory or device
+is never replaced).
+
 Exit status: 0 after SIGTERM/SIGINT; 78 for a bad configuration (the unit does not restart on
-it); 73 when the state file cannot be written at start-up is NOT fatal (logged).
+it), a state file that is the configuration or a DBC file included; a state file that cannot be
+read or written is NOT fatal (logged, and shown in STATUS=).
 """
 
 from __future__ import annotations
@@ -28,6 +36,9 @@ def add_subparser(sub: Any) -> None:
                    metavar="CFG")
     p.add_argument("--state", type=Path, metavar="FILE",
                    help="calibration state file (default: files.state_file of the config)")
+    p.add_argument("--reset-state", action="store_true",
+                   help="allow replacing a state file that cannot be read or is not calibration "
+                   "state (default: keep it and do not save)")
     p.add_argument("--duration", type=float, metavar="S", help=argparse.SUPPRESS)
     p.set_defaults(func=run)
 
@@ -38,6 +49,6 @@ def run(args: argparse.Namespace) -> int:
     from service.daemon.loop import Daemon
 
     configure_logging(getattr(args, "verbose", False))
-    daemon = Daemon(args.config, state_path=args.state)
+    daemon = Daemon(args.config, state_path=args.state, reset_state=args.reset_state)
     daemon.install_signal_handlers()
     return daemon.run(max_seconds=args.duration)

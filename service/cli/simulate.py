@@ -6,7 +6,8 @@ four-wheel braking, ``VehicleSpeed``) in the python-can format of the output's s
 with the configuration the summary names (``config.yaml`` for front-left braking).
 
 Exit status: 0; 2 for an unknown scenario or an impossible parameter; 73 when an output
-cannot be created.
+cannot be created, or ``--out`` and ``--truth`` are the same file, or one is a block device or
+socket (:mod:`service.io.paths`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any
 from service.cli.progress import Progress
 from service.errors import OutputError, UsageError
 from service.io.can_log import open_log_writer
+from service.io.paths import PathGuard
 
 SCENARIO_NAMES = ("drift", "mixed", "thesis")  # service.sim.scenario.SCENARIOS, imported lazily
 
@@ -53,6 +55,9 @@ def run(args: argparse.Namespace) -> int:
         program = build_program(args.scenario, args.maneuvers, args.seed)
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
+    guard = PathGuard()
+    guard.output(args.out, "--out")
+    guard.output(args.truth, "--truth")
     if args.truth is not None and not args.truth.parent.is_dir():
         raise OutputError(f"--truth {args.truth}: cannot create (no such directory)")
     config = SimulationConfig(tire_model=args.tire)

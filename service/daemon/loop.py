@@ -8,6 +8,14 @@ set flags: SIGTERM ends the loop (state flushed, exit 0 within a second), SIGHUP
 configuration (an invalid one is logged and the running one kept). The only other thread is a
 short-lived writer of the calibration file, so that a save never delays a cyclic frame.
 
+Calibration state: the daemon owns its state file, so a corrupt one is set aside at start-up
+(``*.corrupt-N``) and the calibration starts from factory values. One it could not *read*
+(permission, I/O error) or that is not a regular file is different: its content may be a good
+calibration, so it is never saved over. Each save first tries to read it again: once it reads,
+its calibration is restored (and nothing needs saving); while it does not, the save is skipped
+with one warning per reason and STATUS= ends in ``state NOT SAVED (unreadable: EACCES)``.
+``roadfriction run --reset-state`` is the operator's word that such a file may be replaced.
+
 Time base: socketcan frames carry kernel receive timestamps (wall clock); the loop's ``clock``
 is the same wall clock, so output cycles and input ages are measured on one base. The demo
 passes a scaled clock and timestamp map instead.
@@ -35,7 +43,7 @@ from service.daemon.bus import BusManager
 from service.daemon.notify import Notifier
 from service.errors import ConfigError, RoadFrictionError
 from service.io.config_file import load_config
-from service.io.state_file import write_state
+from service.io.state_file import LoadResult, LoadStatus, StateRefused, load_state, write_state
 from service.startup import Pipeline, build_pipeline
 
 log = logging.getLogger(__name__)
@@ -73,6 +81,9 @@ class Daemon:
         stamp: maps a received frame's timestamp onto that base (default: unchanged).
         on_publish: called with every frame sent (the demo's live view).
         notifier: the systemd notifier (default: from the environment).
+        reset_state: the operator allows replacing a state file that cannot be read or is not
+            calibration state (``run --reset-state``); a readable one is still restored, and a
+            directory, device, FIFO or socket is never replaced.
     """
 
     def __init__(
@@ -86,8 +97,10 @@ class Daemon:
         on_publish: Callable[[can.Message], None] | None = None,
         notifier: Notifier | None = None,
         config: Config | None = None,
+        reset_state: bool = False,
     ) -> None:
         self.config_path = config_path
+        self.reset_state = reset_state
         self.state_path_override = state_path
         self.clock = clock
         self.stamp = stamp
@@ -105,13 +118,23 @@ class Daemon:
         self._writer: threading.Thread | None = None
         self._last_status = -1e18
         self._last_watchdog = -1e18
+        # The state file start-up could not read, kept from being saved over (see the module
+        # docstring); STATUS= says so from the start.
+        self._state_held: tuple[Path, LoadResult] | None = None
+        loaded = self.pipeline.startup.state_load
+        if loaded is not None and loaded.status in _HELD and not reset_state:
+            self._state_held = (self.pipeline.startup.state_path, loaded)
+            self.stats.state_save_error = _held_reason(loaded)
+            log.warning("%s: the calibration will not be saved over that file until it can be "
+                        "read (start with --reset-state to allow replacing it)",
+                        self.pipeline.startup.state_path)
 
     # -- construction ------------------------------------------------------------------------
 
     def _build(self, config: Config, restore_from: dict[str, Any] | None) -> Pipeline:
         pipe = build_pipeline(
             config, self.config_path, state_path=self.state_path_override,
-            use_state=restore_from is None,
+            use_state=restore_from is None, own_state=True,
         )
         if restore_from is not None:  # a reload keeps the calibration reached so far
             for warning in pipe.processor.estimator.restore_calibration(restore_from):
@@ -246,9 +269,11 @@ class Daemon:
                 return  # the previous write is still going; this one follows on a later pass
             writer.join()
         path = self.pipeline.startup.state_path
+        self._last_save = mono
+        if not self._state_may_be_saved(path):
+            return
         payload = self.pipeline.processor.estimator.calibration_payload()  # fresh lists: a copy
         self._state_dirty = False  # a maneuver calibrating from now on sets it again
-        self._last_save = mono
         if force:
             self._write_state(path, payload)
         else:
@@ -256,13 +281,49 @@ class Daemon:
                                             name="state-writer", daemon=True)
             self._writer.start()
 
+    def _state_may_be_saved(self, path: Path) -> bool:
+        """False while the state file start-up could not read still cannot be read (the save
+        is skipped, retried like a failed one). Once it reads, its calibration is restored —
+        the calibration of years beats the one learnt since this start from factory values —
+        and nothing needs saving; once it is gone or set aside as corrupt, saving goes on."""
+        held = self._state_held
+        if held is None or held[0] != path:  # a reload may have named another file
+            return True
+        again = load_state(path, set_aside=True)
+        if again.status in _HELD:
+            self.stats.state_save_failures += 1
+            self._state_dirty = True  # retried after STATE_SAVE_MIN_INTERVAL_S
+            reason = _held_reason(again)
+            if reason != self.stats.state_save_error:
+                log.warning("calibration not saved: %s; that file is kept until it can be read "
+                            "(or the daemon is started with --reset-state); retrying every %g s",
+                            again.warning, STATE_SAVE_MIN_INTERVAL_S)
+            self._state_held = (path, again)
+            self.stats.state_save_error = reason
+            self._last_status = -1e18
+            return False
+        self._state_held = None
+        self.stats.state_save_error = None
+        self._last_status = -1e18
+        if again.status is LoadStatus.LOADED and again.payload is not None:
+            estimator = self.pipeline.processor.estimator
+            for warning in estimator.restore_calibration(again.payload):
+                log.warning("%s", warning)
+            self._state_dirty = False
+            log.warning("%s: calibration state readable again: restored it (in place of the "
+                        "calibration learnt since start-up from factory values)", path)
+            return False
+        log.info("%s: calibration state no longer unreadable (%s); saving there again", path,
+                 again.status.value)
+        return True
+
     def _write_state(self, path: Path, payload: dict[str, Any]) -> None:
         """One save. A failure (full disk, read-only directory, ...) never stops the loop: it
         is retried every STATE_SAVE_MIN_INTERVAL_S, logged once per reason (not per retry, and
         again after a recovery), and shown in STATUS= until a save succeeds; the next STATUS=
         goes out on the next pass instead of up to STATUS_EVERY_S later."""
         try:
-            write_state(path, payload)
+            write_state(path, payload, replace_any=self.reset_state)
         except (RoadFrictionError, OSError) as exc:
             self.stats.state_save_failures += 1
             self._state_dirty = True  # retried after STATE_SAVE_MIN_INTERVAL_S
@@ -324,9 +385,24 @@ class Daemon:
         )
 
 
+_HELD = (LoadStatus.UNREADABLE, LoadStatus.NOT_REGULAR)
+"""What reading the state file found that forbids saving over it."""
+
+
+def _held_reason(loaded: LoadResult) -> str:
+    """STATUS= text for a state file kept from being saved over: ``unreadable: EACCES``,
+    ``not a regular file``."""
+    if loaded.status is LoadStatus.UNREADABLE:
+        return f"unreadable: {loaded.reason}"
+    return loaded.reason or loaded.status.value
+
+
 def _save_failure_reason(exc: BaseException) -> str:
-    """Short reason for STATUS=: the errno name of the OSError behind a failed save (ENOSPC,
-    EROFS, EACCES, ...), else the exception's class name."""
+    """Short reason for STATUS=: why the target was refused (:class:`StateRefused`), else the
+    errno name of the OSError behind a failed save (ENOSPC, EROFS, EACCES, ...), else the
+    exception's class name."""
+    if isinstance(exc, StateRefused):
+        return exc.reason
     cause = exc if isinstance(exc, OSError) else exc.__cause__
     if isinstance(cause, OSError) and cause.errno is not None:
         return errno.errorcode.get(cause.errno, f"errno {cause.errno}")

@@ -45,26 +45,44 @@ not supported, nothing is deleted.
 
 Loading is the other half of the argument: anything that is not a complete, checksum-valid
 document of our kind and version (a file from a non-atomic writer, disk corruption, hand edits,
-a newer program version) is reported in a one-line warning and moved aside to
-``<name>.corrupt-<N>`` for inspection, and the caller starts from its factory calibration.
-:func:`load_state` never raises for bad content.
+a newer program version) is reported in a one-line warning and, for the daemon's own state
+file only (``set_aside=True``), moved aside to ``<name>.corrupt-<N>`` for inspection; the
+caller starts from its factory calibration. :func:`load_state` never raises for bad content.
+
+User files
+----------
+What is at the path may not be ours (``replay … --state README.md``, ``--save-state
+/dev/null``, a path typed wrong), so neither half destroys what it did not write:
+
+* only a regular file is read, set aside or replaced; a directory, device, FIFO or socket is
+  reported (:attr:`LoadStatus.NOT_REGULAR`) and left alone, by every caller;
+* a file is set aside only when the caller owns it (the daemon and its ``files.state_file``);
+  offline commands read the file they are given and never rename it;
+* :func:`write_state` replaces only a missing file, an empty one or a document of our ``kind``
+  (valid or damaged); a file it cannot read, or one that is something else, is refused
+  (:class:`StateRefused`) unless the caller says to replace it (``replace_any``: the
+  operator's ``roadfriction run --reset-state``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import hashlib
 import json
 import os
 import re
 import reprlib
+import stat
 import tempfile
 from dataclasses import dataclass
+from enum import Enum
 from pathlib import Path
 from typing import Any, NoReturn
 
 from service.errors import StateError
+from service.io.paths import describe_mode
 
 SCHEMA_VERSION = 1
 """Version of the file layout this module writes and reads."""
@@ -75,9 +93,24 @@ KIND = "roadfriction-calibration"
 FILE_MODE = 0o600
 """Calibration state is private to the service's user."""
 
+MAX_STATE_BYTES = 64 * 1024 * 1024
+"""A full calibration is ~156 kB; anything over this is not ours (and is not read whole)."""
+
 _short = reprlib.Repr()
 _short.maxstring = 40
 _short.maxother = 40
+
+
+class LoadStatus(Enum):
+    """What :func:`load_state` found at the path."""
+
+    LOADED = "loaded"
+    MISSING = "missing"
+    UNREADABLE = "unreadable"
+    """A read error (permission, I/O error, a parent that is not a directory): the content
+    may well be fine, so it must not be replaced until it has been read."""
+    NOT_REGULAR = "not a regular file"
+    INVALID = "invalid"
 
 
 @dataclass(frozen=True)
@@ -86,12 +119,34 @@ class LoadResult:
 
     ``payload`` is ``None`` when there is no usable state; ``warning`` is a one-line message
     naming the file and the reason when that is not simply a first start; ``quarantined`` is
-    where an invalid file was moved to.
+    where an invalid file was moved to. ``status`` says what was found; ``problem`` is the
+    reason alone (no path: ``"cannot read it (Permission denied)"``) and ``reason`` a short
+    token for a status line (``"EACCES"``, ``"not a regular file"``).
     """
 
     payload: dict[str, Any] | None
     warning: str | None
     quarantined: Path | None
+    status: LoadStatus = LoadStatus.LOADED
+    problem: str | None = None
+    reason: str | None = None
+
+
+class StateRefused(StateError):
+    """:func:`write_state` would have destroyed a file that is not calibration state, or one
+    it could not read to tell; nothing was written. ``reason`` is a short token for a status
+    line (``"not a regular file"``, ``"not calibration state"``, ``"unreadable: EACCES"``)."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+def errno_name(exc: OSError) -> str:
+    """``"EACCES"`` for a permission error, etc.; the class name when there is no errno."""
+    if exc.errno is None:
+        return type(exc).__name__
+    return errno.errorcode.get(exc.errno, f"errno {exc.errno}")
 
 
 class _Invalid(Exception):
@@ -197,8 +252,64 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view) :]
 
 
-def write_state(path: Path, payload: dict[str, Any]) -> None:
+def _read_regular(path: Path, st: os.stat_result) -> bytes | None:
+    """The contents of the regular file ``path`` (``st`` its stat); ``None`` when it is over
+    MAX_STATE_BYTES (not ours, and not read whole). Raises OSError."""
+    if st.st_size > MAX_STATE_BYTES:
+        return None
+    return path.read_bytes()
+
+
+def _is_ours(data: bytes | None) -> bool:
+    """Empty, or a JSON object of our ``kind`` (any version, checksum right or not): a file
+    that replacing loses nothing the program did not write itself."""
+    if data is None:
+        return False
+    if not data.strip():
+        return True
+    try:
+        document = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return False
+    return isinstance(document, dict) and document.get("kind") == KIND
+
+
+def check_replaceable(path: Path, *, replace_any: bool = False) -> None:
+    """Raise :class:`StateRefused` unless :func:`write_state` may replace ``path``: it does
+    not exist, or it is a regular file that is empty or one of our documents (any regular file
+    with ``replace_any``). A path that cannot be examined at all (its directory missing) passes:
+    the write itself reports that."""
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except OSError:
+        return
+    where = f"cannot write calibration state {path}"
+    if not stat.S_ISREG(st.st_mode):
+        raise StateRefused(
+            f"{where}: it is {describe_mode(st.st_mode)}, not a regular file; "
+            "refusing to replace it", "not a regular file")
+    if replace_any:
+        return
+    try:
+        data = _read_regular(path, st)
+    except OSError as exc:
+        raise StateRefused(
+            f"{where}: cannot read the file there to check that it is calibration state "
+            f"({exc.strerror or exc}); refusing to replace it",
+            f"unreadable: {errno_name(exc)}") from exc
+    if not _is_ours(data):
+        raise StateRefused(
+            f"{where}: the file there is not a calibration state document; refusing to "
+            "replace it", "not calibration state")
+
+
+def write_state(path: Path, payload: dict[str, Any], *, replace_any: bool = False) -> None:
     """Atomically replace ``path`` with a state document holding ``payload`` (mode 0o600).
+
+    Only a missing file, an empty one or one of our documents is replaced
+    (:func:`check_replaceable`; ``replace_any`` allows any regular file, never a directory,
+    device, FIFO or socket), else :class:`StateRefused` and nothing is written.
 
     Raises :class:`~service.errors.StateError` (chained to the cause) if the payload is not
     JSON-serialisable or any file operation fails; the target is then either untouched or, if
@@ -208,6 +319,7 @@ def write_state(path: Path, payload: dict[str, Any]) -> None:
     """
     path = Path(path)
     data = _encode(path, payload)  # before touching the disk: a bad payload changes nothing
+    check_replaceable(path, replace_any=replace_any)
     directory = path.parent
     remove_stale_temporaries(path)
     tmp_name: str | None = None
@@ -302,44 +414,55 @@ def _quarantine(path: Path) -> Path:
         n += 1
 
 
-def load_state(path: Path) -> LoadResult:
+def load_state(path: Path, *, set_aside: bool = False) -> LoadResult:
     """Read the state document at ``path``; never raises for missing, unreadable or bad files.
 
-    * missing file: ``LoadResult(None, None, None)`` (a first start is normal);
-    * read error (permission denied, a directory, ...): payload ``None`` and a warning; the file
-      is left where it is, since its content may well be fine;
+    * missing file: ``LoadResult(None, None, None, LoadStatus.MISSING)`` (a first start);
+    * not a regular file (a directory, device, FIFO, socket): payload ``None``, a warning, and
+      the path left alone — it is never read, renamed or replaced;
+    * read error (permission denied, an I/O error, ...): payload ``None`` and a warning; the
+      file is left where it is, since its content may well be fine;
     * invalid content (truncated, not JSON, wrong kind, unsupported schema version, checksum
-      mismatch, payload not an object): payload ``None``, a warning, and the file moved aside to
-      ``<name>.corrupt-<N>`` (N the first free integer from 1) so that it is kept for
-      inspection and the next :func:`write_state` does not destroy it.
+      mismatch, payload not an object, over MAX_STATE_BYTES): payload ``None`` and a warning.
+      With ``set_aside`` (only for the file the caller owns: the daemon's state file), the
+      file is also moved to ``<name>.corrupt-<N>`` (N the first free integer from 1) so that it
+      is kept for inspection and the next :func:`write_state` does not destroy it; without,
+      it is left untouched (a file named on an offline command line is only read).
     """
     path = Path(path)
+
+    def failed(status: LoadStatus, problem: str, reason: str, tail: str = "not using it"
+               ) -> LoadResult:
+        return LoadResult(None, f"{path}: {problem}; {tail}", None, status, problem, reason)
+
     try:
-        data = path.read_bytes()
+        st = os.stat(path)
+        data = _read_regular(path, st) if stat.S_ISREG(st.st_mode) else None
     except FileNotFoundError:
-        return LoadResult(None, None, None)
+        return LoadResult(None, None, None, LoadStatus.MISSING)
     except OSError as exc:
-        reason = exc.strerror or str(exc)
-        return LoadResult(
-            None, f"{path}: cannot read calibration state ({reason}); not using it", None
-        )
+        return failed(LoadStatus.UNREADABLE,
+                      f"cannot read calibration state ({exc.strerror or exc})", errno_name(exc))
+    if not stat.S_ISREG(st.st_mode):
+        return failed(LoadStatus.NOT_REGULAR,
+                      f"calibration state is {describe_mode(st.st_mode)}, not a regular file",
+                      "not a regular file", "not using it, and not replacing it")
     try:
+        if data is None:
+            raise _Invalid(f"larger than {MAX_STATE_BYTES // (1024 * 1024)} MiB")
         payload = _parse(data)
     except _Invalid as exc:
-        reason = str(exc).replace("\n", " ")
+        problem = f"invalid calibration state ({str(exc).replace(chr(10), ' ')})"
+        if not set_aside:
+            return failed(LoadStatus.INVALID, problem, "invalid", "left untouched")
         try:
             moved = _quarantine(path)
         except OSError as move_exc:
             why = move_exc.strerror or str(move_exc)
-            return LoadResult(
-                None,
-                f"{path}: invalid calibration state ({reason}); ignoring it, "
-                f"and could not move it aside ({why})",
-                None,
-            )
+            return failed(LoadStatus.INVALID, problem, "invalid",
+                          f"ignoring it, and could not move it aside ({why})")
         return LoadResult(
-            None,
-            f"{path}: invalid calibration state ({reason}); ignoring it, kept as {moved.name}",
-            moved,
+            None, f"{path}: {problem}; ignoring it, kept as {moved.name}", moved,
+            LoadStatus.INVALID, problem, "invalid",
         )
     return LoadResult(payload, None, None)
