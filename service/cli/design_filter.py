@@ -9,6 +9,10 @@ signal is mapped), converted to the estimator's sample period, and Δ2 from a qu
 second difference of the smoothed velocity over all the driving. It prints what it measured
 and how, the lines to paste into ``estimator.differentiator``, and the design as the manual
 mode does. Too little steady driving (under :data:`MIN_STEADY_S`) is bad input data (65).
+
+``--save`` merges into a tap file by writing a new one and renaming it over the old, so it
+refuses (73) a path that is not a regular file (``--save /dev/null`` would have replaced the
+device); ``--plot`` and ``--save`` may not be the same file.
 """
 
 from __future__ import annotations
@@ -32,7 +36,8 @@ from service.core.noise import (
     window_samples,
 )
 from service.core.ofd import OFDDesign, design_ofd, worst_case_mse
-from service.errors import FilterDesignError, InputDataError, UsageError
+from service.errors import FilterDesignError, InputDataError, OutputError, UsageError
+from service.io.paths import OutputKind, PathGuard
 
 MIN_STEADY_S = 5.0
 """Least steady driving (s) a noise measurement needs."""
@@ -81,6 +86,12 @@ def add_subparser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Design, print, optionally plot and save."""
+    guard = PathGuard()
+    for log in args.from_log or ():
+        guard.input(log, "--from-log")
+    guard.input(args.config, "--config")
+    guard.output(args.save, "--save", OutputKind.REPLACE)
+    guard.output(args.plot, "--plot")
     if args.from_log is not None:
         design = _run_from_log(args)
     else:
@@ -341,6 +352,6 @@ def plot_design(design: OFDDesign, path: Path, sample_rate_hz: float = 1.0) -> N
     try:
         fig.savefig(path, dpi=100)
     except OSError as exc:
-        raise UsageError(f"{path}: cannot write plot: {exc.strerror or exc}") from None
+        raise OutputError(f"{path}: cannot write plot: {exc.strerror or exc}") from None
     finally:
         plt.close(fig)
