@@ -116,7 +116,9 @@ def test_full_stderr_does_not_stop_the_command(tmp_path: Path, buffered: bool) -
     assert proc.returncode == 0
     summary = json.loads(proc.stdout)
     assert summary["log_problems"] == 1 and summary["maneuvers"] == 5
-    assert len((tmp_path / "ev.jsonl").read_text().splitlines()) == 5
+    lines = [json.loads(x) for x in (tmp_path / "ev.jsonl").read_text().splitlines()]
+    assert sum(1 for e in lines if e["kind"] == "wheel") == 5
+    assert sum(1 for e in lines if e["kind"] == "vehicle") == 5
 
 
 @needs_dev_full

@@ -253,6 +253,6 @@ def test_demo_runs_the_daemon_on_a_virtual_bus() -> None:
     )
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
-    assert out.count("brake FL:") == 3
+    assert out.count("brake:") == 3
     assert "RoadFriction: HIGH" in out
     assert "0 dangerous" in out

@@ -33,7 +33,9 @@ def _replay(*args: str | Path) -> int:
 
 
 def _events(path: Path) -> list[dict[str, object]]:
-    return [json.loads(line) for line in path.read_text().splitlines()]
+    """The wheel events of an events file (each maneuver's vehicle event follows them)."""
+    lines = [json.loads(line) for line in path.read_text().splitlines()]
+    return [e for e in lines if e["kind"] == "wheel"]
 
 
 def _check_published(frames: list[can.Message]) -> list[dict[str, object]]:

@@ -138,7 +138,8 @@ def test_channel_selects_one_bus_exactly(tmp_path: Path, capsys: pytest.CaptureF
         assert float(t[1:-1]) == pytest.approx(float(t_ref[1:-1]) + shift, abs=1e-6)
     events = [json.loads(line) for line in (tmp_path / "ev.jsonl").read_text().splitlines()]
     ref = [json.loads(line) for line in ref_events.splitlines()]
-    assert s["maneuvers"] == len(events) == len(ref)
+    assert s["maneuvers"] == sum(e["kind"] == "vehicle" for e in events)
+    assert len(events) == len(ref)
     for e, r in zip(events, ref, strict=True):
         assert e["t_end"] == pytest.approx(r["t_end"] + shift, abs=1e-6)
         assert {k: v for k, v in e.items() if k not in ("t_start", "t_end")} == {

@@ -150,6 +150,7 @@ def test_simulated_drive_through_replay_classifies_the_surfaces(tmp_path: Path) 
                  str(events), "--no-progress"]) == 0
     truth = json.loads(truth_path.read_text())["maneuvers"]
     found = [json.loads(line) for line in events.read_text().splitlines()]
+    found = [e for e in found if e["kind"] == "vehicle"]
     assert len(found) == len(truth)
     dangerous = wrong = 0
     for t, e in zip(truth, found, strict=True):
@@ -159,6 +160,7 @@ def test_simulated_drive_through_replay_classifies_the_surfaces(tmp_path: Path) 
             assert e["friction_class"] == "reduced"
         else:
             wrong += e["friction_class"] != "high"
-        if e["k"] is not None and e["k_trusted"]:
-            assert e["k"] == pytest.approx(t["k_true"]["0.4"], rel=0.08)
+        fl = e["per_wheel"]["FL"]
+        if e["mu_cut"] == 0.4 and fl["k"] is not None:
+            assert fl["k"] == pytest.approx(t["k_true"]["0.4"], rel=0.08)
     assert dangerous == 0 and wrong <= 1

@@ -388,11 +388,11 @@ def _stored_calibration(path: Path) -> dict[str, Any]:
 
     mus = [-0.05 - 0.6 * i / 19 for i in range(20)]
     maneuvers = [[[mu, mu / 25.0 + 1e-5 * j] for mu in mus] for j in range(10)]
-    raw = load_state_payload()
-    for part in raw.values():
-        part["maneuvers"] = maneuvers
+    # Format 1 (per-wheel point buffers), migrated on restore.
+    raw = {"fl": {"k_star": 30.0, "source": "factory", "delta": None, "maneuvers": maneuvers}}
     estimator = build_estimator(load_config(CONFIG), CONFIG, use_state=False).estimator
-    assert estimator.restore_calibration(raw) == []
+    (warning,) = estimator.restore_calibration(raw)
+    assert "migrated from format 1" in warning
     payload = estimator.calibration_payload()
     assert payload != load_state_payload()
     write_state(path, payload)

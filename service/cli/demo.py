@@ -111,8 +111,8 @@ def run(args: argparse.Namespace) -> int:
     decoder_box.append(daemon.pipeline.processor.decoder)
     view = _LiveView(output, truth, sim_t0, sys.stdout)
     daemon.on_publish = view.on_frame
-    daemon.pipeline.processor.estimator.on_maneuver = view.wrap(
-        daemon.pipeline.processor.estimator.on_maneuver)
+    daemon.pipeline.processor.estimator.on_vehicle = view.wrap(
+        daemon.pipeline.processor.estimator.on_vehicle)
 
     feeder_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
                          preserve_timestamps=True)
@@ -164,25 +164,26 @@ class _LiveView:
         self.results: list[tuple[Any, str]] = []
 
     def wrap(self, inner: Any) -> Any:
-        def on_maneuver(record: Any) -> None:
+        def on_vehicle(record: Any) -> None:
             if inner is not None:
                 inner(record)
-            r = record.result
             est = record.estimate
-            cls = est.friction_class.name if est is not None else "NOT_AVAILABLE"
-            truth = next((t for t in self.truth if t.t_start - 0.5 <= r.t_start <= t.t_end),
+            cls = est.friction_class.name
+            truth = next((t for t in self.truth if t.t_start - 0.5 <= est.t_start <= t.t_end),
                          None)
-            fit = r.k_cut.k if r.k_cut is not None and r.k_cut.k is not None else None
-            k = f"{fit:5.1f}" if fit is not None else "  -  "
+            k = f"{est.k:5.1f}" if est.k is not None else "  -  "
             told = ""
             if truth is not None:
                 told = (f"truth: {truth.surface:5} µmax {truth.mu_max:.2f} "
                         f"k {truth.k_true.get('0.4', 0):.1f}")
-            self._line(f"t={r.t_end - self.t0:6.1f}s  brake {r.wheel.upper()}: "
-                       f"{cls:<13} k={k} k*={record.k_ref:5.1f} demand {r.demand:.2f}   {told}")
+            basis = est.basis or "-"
+            self._line(f"t={est.t_end - self.t0:6.1f}s  brake: {cls:<13} k={k} "
+                       f"k*={est.k_star:5.1f} demand {est.demand:.2f} ({basis})   {told}")
+            if not est.plausible:
+                self._line(f"           implausible: {est.problem}")
             if truth is not None:
                 self.results.append((truth, cls))
-        return on_maneuver
+        return on_vehicle
 
     def on_frame(self, frame: Any) -> None:
         d = self.output.decode(frame.data, decode_choices=False)

@@ -82,7 +82,8 @@ class ManeuverRecord:
         estimate: the wheel's own verdict against its reference k*ᵢ (for display: the
             vehicle's verdict is the fused :class:`VehicleRecord`), ``None`` when it has none.
         k_ref: the wheel's reference k*ᵢ = k*·e^{bᵢ} it was compared with.
-        calibration_admitted: always False here; admission is decided per vehicle maneuver.
+        calibration_admitted: the vehicle maneuver it belongs to entered the reference k*
+            (wheel records are handed out when that maneuver is fused).
     """
 
     result: ManeuverResult
@@ -249,6 +250,7 @@ class FrictionEstimator:
         self._light_cut = config.maneuver.light_mu_cut
         self._group: list[ManeuverResult] = []
         self._group_refs: dict[Wheel, float] = {}
+        self._group_records: list[tuple[ManeuverResult, WheelEstimate | None, float]] = []
         self._group_abs = False
         self._group_demand = 0.0
         self._mu_tot1 = self._mu_tot2 = 0.0
@@ -295,6 +297,7 @@ class FrictionEstimator:
             ch.delay.clear()
             ch.tracker.abort()
         self._group.clear()
+        self._group_records.clear()
         self._group_abs = False
         self._group_demand = 0.0
         self._mu_tot1 = self._mu_tot2 = 0.0
@@ -524,8 +527,7 @@ class FrictionEstimator:
         estimate = classify_maneuver(result, k_ref, self.config.classifier)
         self._group.append(result)
         self._group_refs[ch.wheel] = k_ref
-        if self.on_maneuver is not None:
-            self.on_maneuver(ManeuverRecord(result, estimate, k_ref, False))
+        self._group_records.append((result, estimate, k_ref))
 
     def _finish_vehicle(self) -> VehicleEstimate:
         """Every wheel's maneuver has ended: fuse, classify, then let it calibrate."""
@@ -588,6 +590,11 @@ class FrictionEstimator:
                                  if r.k_cut is not None and r.k_cut.trusted and r.k_cut.k})
             self.light_factors.update({r.wheel: r.k_light.k for r in stable if r.k_light
                                        is not None and r.k_light.trusted and r.k_light.k})
+        # The wheels' records go out with the vehicle's decision on the calibration.
+        records, self._group_records = self._group_records, []
+        if self.on_maneuver is not None:
+            for result, wheel_estimate, wheel_ref in records:
+                self.on_maneuver(ManeuverRecord(result, wheel_estimate, wheel_ref, admitted))
         if self.on_vehicle is not None:
             self.on_vehicle(VehicleRecord(
                 est, tuple(results), refs, admitted, k_main, self.reference.k_star, changed,

@@ -38,7 +38,7 @@ from typing import Any
 import can
 
 from service.config import Config
-from service.core.estimator import ManeuverRecord
+from service.core.estimator import VehicleRecord
 from service.daemon.bus import BusManager
 from service.daemon.notify import Notifier
 from service.errors import ConfigError, RoadFrictionError
@@ -114,6 +114,7 @@ class Daemon:
         self._stop = False
         self._reload = False
         self._state_dirty = False
+        self._warned: set[str] = set()
         self._last_save = -1e18
         self._writer: threading.Thread | None = None
         self._last_status = -1e18
@@ -139,7 +140,7 @@ class Daemon:
         if restore_from is not None:  # a reload keeps the calibration reached so far
             for warning in pipe.processor.estimator.restore_calibration(restore_from):
                 log.warning("%s", warning)
-        pipe.processor.estimator.on_maneuver = self._on_maneuver
+        pipe.processor.estimator.on_vehicle = self._on_vehicle
         return pipe
 
     def _make_bus(self, config: Config, pipe: Pipeline) -> BusManager:
@@ -148,9 +149,16 @@ class Daemon:
             factory=self._bus_factory,
         )
 
-    def _on_maneuver(self, record: ManeuverRecord) -> None:
+    def _on_vehicle(self, record: VehicleRecord) -> None:
+        est = record.estimate
         if record.calibration_admitted:
             self._state_dirty = True
+        if record.tyre_change:
+            log.warning("change of tyre detected: k* %.1f -> %.1f, calibration restarted",
+                        record.k_star_before, record.k_star_after)
+        if not est.plausible and est.problem is not None and est.problem not in self._warned:
+            self._warned.add(est.problem)
+            log.warning("implausible maneuver, no verdict (NOT_WITHIN_SPEC): %s", est.problem)
 
     # -- signals -----------------------------------------------------------------------------
 
