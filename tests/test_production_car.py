@@ -74,7 +74,9 @@ def test_fusion_weights_wheels_by_fit_precision() -> None:
 
 def test_wheels_disagreeing_far_beyond_scatter_give_no_verdict() -> None:
     cfg = ClassifierConfig()
+    # Two wheels: no majority can single one out, so both count and their spread decides.
     fused = fuse([_ratio("fl", 1.0), _ratio("fr", 0.6)], cfg.outlier_tolerance, {})
+    assert fused is not None and fused.outliers == ()
     results = [_result("fl", 30.0), _result("fr", 18.0)]
     problem = plausibility_problem(results, (fused,), cfg)
     assert problem is not None and "disagree" in problem and "can.wheels" in problem
@@ -136,6 +138,20 @@ def test_a_change_of_tyre_restarts_the_reference_within_two_brakes() -> None:
     assert ref.changes == 1
 
 
+def test_reference_follows_a_wearing_tyre_without_the_lag_of_a_mean() -> None:
+    # k falls 0.5 % per brake; a proven brake every third brake; ten in the buffer.
+    ref = TierReference(10, 30.0)
+    truth = 0.0
+    for i in range(0, 90, 3):
+        truth = 30.0 * (1.0 - 0.005 * i)
+        ref.add(truth, at=float(i))
+    assert ref.k_star == pytest.approx(truth, rel=0.02)
+    steady = TierReference(10, 30.0)
+    for i in range(30):
+        steady.add(30.0 * (1.0 + 0.01 * ((-1) ** i)), at=float(i))
+    assert steady.k_star == pytest.approx(30.0, rel=0.005)
+
+
 def test_reference_round_trips_and_rejects_garbage() -> None:
     ref = TierReference(5, 30.0)
     for k in (28.0, 29.0, 30.0, 22.0):
@@ -144,7 +160,7 @@ def test_reference_round_trips_and_rejects_garbage() -> None:
     other.load_json_dict(json.loads(json.dumps(ref.to_json_dict())))
     assert other.reference == ref.reference
     with pytest.raises(ValueError):
-        other.load_json_dict({"log_k": [99.0]})
+        other.load_json_dict({"values": [[0, 99.0]]})
     assert other.reference == ref.reference
 
 

@@ -658,8 +658,8 @@ def offline(live: LiveRun, drive: Drive, tmp: Path) -> tuple[list[RF], list[dict
         cwd=REPO, capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
-    return (rf_frames(read_candump_log(out)),
-            [json.loads(line) for line in events.read_text().splitlines()])
+    lines = [json.loads(line) for line in events.read_text().splitlines()]
+    return rf_frames(read_candump_log(out)), [e for e in lines if e["kind"] == "vehicle"]
 
 
 def test_ready_then_watchdog_at_half_the_interval_and_status_lines(
@@ -782,7 +782,7 @@ def test_sigterm_flushes_the_calibration_and_exits_0_within_a_second(
     assert live.exit_s < 1.0
     assert any(m == "STOPPING=1" for _, m in live.daemon.notify.messages)
     doc = json.loads((live.config.parent / "state" / "calibration.json").read_text())
-    fl = doc["payload"]["fl"]
+    fl = doc["payload"]["main"]
     assert fl["source"] == "adaptive", (
         f"the calibrating brake did not calibrate (player's worst wheel-frame gap "
         f"{_worst_wheel_gap(live) * 1000:.0f} ms)")
@@ -827,7 +827,9 @@ def test_a_slow_state_write_does_not_hold_up_the_cyclic_frames(
         runner.start()
         time.sleep(0.8)
         t_save = time.monotonic()
-        daemon._on_maneuver(SimpleNamespace(calibration_admitted=True))  # type: ignore[arg-type]
+        daemon._on_vehicle(SimpleNamespace(  # type: ignore[arg-type]
+            calibration_admitted=True, tyre_change=False,
+            estimate=SimpleNamespace(plausible=True, problem=None)))
         runner.join(15)
         assert not runner.is_alive()
     finally:
@@ -870,7 +872,7 @@ def restarted(live: LiveRun, tmp: Path, say: Callable[[str], None]) -> Iterator[
     if os.geteuid() != 0 or shutil.which("ip") is None:
         pytest.skip("needs root and ip(8) to create and break links")
     state = live.config.parent / "state" / "calibration.json"
-    k_star = json.loads(state.read_text())["payload"]["fl"]["k_star"]
+    k_star = json.loads(state.read_text())["payload"]["main"]["k_star"]
     name = f"rfd{os.getpid() % 100000}"
     subprocess.run(["ip", "link", "delete", name], capture_output=True, check=False)
     ip("link", "add", "dev", name, "type", "vcan")

@@ -34,7 +34,13 @@ from service.core.calibration import CalibrationBuffer
 from service.core.classifier import FrictionClass, WheelEstimate, classify_maneuver
 from service.core.differentiators import fir_lag
 from service.core.fir import StreamingDifferentiator, StreamingFIR
-from service.core.fusion import VehicleEstimate, classify_vehicle, fuse, wheel_ratios
+from service.core.fusion import (
+    SPREAD_PROBLEM,
+    VehicleEstimate,
+    classify_vehicle,
+    fuse,
+    wheel_ratios,
+)
 from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker
 from service.core.normal_force import make_load_transfer
 from service.core.reference import TierReference, WheelFactors
@@ -45,6 +51,8 @@ from service.core.smoothing import local_poly_taps
 
 MAX_SPEED_MPS = 150.0
 """Wheel and vehicle speeds outside [0, 150) m/s are sensor faults."""
+FACTOR_LEARNING = 5
+"""Maneuvers per wheel during which its factor is learnt even from wheels that disagree."""
 LIGHT_MIN_CALIBRATION = 3
 """Proven brakes the light tier's reference needs before it gives verdicts."""
 CALIBRATION_FORMAT = 2
@@ -254,6 +262,8 @@ class FrictionEstimator:
         self._group_abs = False
         self._group_demand = 0.0
         self._mu_tot1 = self._mu_tot2 = 0.0
+        self._maneuver_count = 0
+        """Vehicle maneuvers so far: the reference's measure of tyre use (drift per brake)."""
         self._last_vehicle: VehicleEstimate | None = None
         self._last_demand = 0.0
         self._demand_history: deque[tuple[float, float]] = deque(maxlen=64)
@@ -541,6 +551,7 @@ class FrictionEstimator:
         results = list(by_wheel.values())
         abs_reported = self._group_abs
         demand = self._group_demand
+        self._maneuver_count += 1
         self._group = []
         self._group_abs = False
         self._group_demand = 0.0
@@ -548,8 +559,9 @@ class FrictionEstimator:
         n_points = {r.wheel: (r.k_cut.n_points if r.k_cut is not None else 0) for r in results}
         n_light = {r.wheel: (r.k_light.n_points if r.k_light is not None else 0)
                    for r in results}
-        k_main = self.reference.k_star
-        k_light = self.light_reference.k_star
+        # Each tier's k* for this brake (on a drifting tyre, the drift line's value now).
+        k_main = self.reference.k_star_at(self._maneuver_count)
+        k_light = self.light_reference.k_star_at(self._maneuver_count)
         refs = {r.wheel: k_main * self.factors.factor(r.wheel) for r in results}
         refs_light = {r.wheel: k_light * self.light_factors.factor(r.wheel) for r in results}
         stable = [r for r in results if not r.unstable]
@@ -577,15 +589,23 @@ class FrictionEstimator:
         admitted = clean and est.demand >= cfg.calibration.mu_cal and main is not None
         changed = False
         if admitted and main is not None:
-            update = self.reference.add(k_main * main.ratio)
+            update = self.reference.add(k_main * main.ratio, self._maneuver_count)
             changed = update.changed
             if light is not None:
-                light_update = self.light_reference.add(k_light * light.ratio)
+                light_update = self.light_reference.add(k_light * light.ratio,
+                                                        self._maneuver_count)
                 if changed and not light_update.changed:
-                    self.light_reference.restart_from([k_light * light.ratio])
+                    self.light_reference.restart_from(
+                        [(self._maneuver_count, k_light * light.ratio)])
             elif changed:
                 self.light_reference.restart_from([])
-        if clean:
+        # The first maneuvers teach each wheel its factor even when the wheels disagree (the
+        # axles' difference is what the factors are for); later a disagreement is reported.
+        taught = [self.factors.counts[r.wheel] for r in stable
+                  if r.k_cut is not None and r.k_cut.trusted]
+        learning = (est.problem_kind == SPREAD_PROBLEM and not est.unstable_wheels
+                    and not abs_reported and min(taught, default=0) < FACTOR_LEARNING)
+        if clean or learning:
             self.factors.update({r.wheel: r.k_cut.k for r in stable
                                  if r.k_cut is not None and r.k_cut.trusted and r.k_cut.k})
             self.light_factors.update({r.wheel: r.k_light.k for r in stable if r.k_light
@@ -662,6 +682,7 @@ class FrictionEstimator:
         """Calibration state (format 2), for :func:`service.io.state_file.write_state`."""
         return {
             "calibration_format": CALIBRATION_FORMAT,
+            "maneuvers": self._maneuver_count,
             "main": self.reference.to_json_dict(),
             "light": self.light_reference.to_json_dict(),
             "factors": self.factors.to_json_dict(),
@@ -678,6 +699,11 @@ class FrictionEstimator:
             return [f"calibration format {payload.get('calibration_format')!r} is not "
                     f"{CALIBRATION_FORMAT}; starting from the factory k*"]
         warnings = []
+        count = payload.get("maneuvers", 0)
+        if isinstance(count, int) and not isinstance(count, bool) and 0 <= count < 10**12:
+            self._maneuver_count = count
+        else:
+            warnings.append(f"maneuver count {count!r} is malformed")
         parts: list[tuple[str, TierReference | WheelFactors]] = [
             ("main", self.reference), ("light", self.light_reference),
             ("factors", self.factors), ("light_factors", self.light_factors),
@@ -732,7 +758,8 @@ class FrictionEstimator:
         anchor = max(per_wheel, key=lambda w: len(per_wheel[w]))
         scale = math.exp(self.factors.offsets[anchor])
         for k in per_wheel[anchor]:
-            self.reference.add(k / scale)
+            self._maneuver_count += 1
+            self.reference.add(k / scale, self._maneuver_count)
         warnings.append(
             f"calibration state migrated from format 1: {len(per_wheel[anchor])} proven "
             f"maneuvers, k* {self.reference.k_star:.1f} (light tier starts from the factory k*)"

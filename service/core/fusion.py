@@ -71,7 +71,7 @@ class FusedRatio:
     used: tuple[Wheel, ...]
     outliers: tuple[Wheel, ...]
     spread: float
-    """max − min of log rᵢ over the used wheels."""
+    """max − min of log rᵢ over the used wheels (every wheel when no majority agrees)."""
     n_points: int
 
 
@@ -88,7 +88,8 @@ class VehicleEstimate:
         k_star: the vehicle reference of that tier (of the main tier without a ratio).
         demand: vehicle friction demand (|µ|, ≥ 0), see the module docstring.
         wheels, outliers: the wheels whose ratios were used / left out as outliers.
-        plausible: False when the inputs cannot be right (``problem`` says why).
+        plausible: False when the inputs cannot be right (``problem`` says why,
+            ``problem_kind`` is "demand", "slope" or "spread").
         unstable_wheels: the wheels that became unstable.
         n_points: points behind the ratio (sum over the used wheels).
         t_start, t_end: first and last point of the maneuver over all wheels, s.
@@ -105,6 +106,7 @@ class VehicleEstimate:
     outliers: tuple[Wheel, ...]
     plausible: bool
     problem: str | None
+    problem_kind: str | None
     unstable_wheels: tuple[Wheel, ...]
     n_points: int
     t_start: float
@@ -146,7 +148,10 @@ def fuse(ratios: Sequence[WheelRatio], tolerance: float, n_points: Mapping[Wheel
         return None
     median = _weighted_median(ratios)
     used = [r for r in ratios if abs(r.log_ratio - median) <= tolerance]
-    outliers = tuple(r.wheel for r in ratios if abs(r.log_ratio - median) > tolerance)
+    if 2 * len(used) <= len(ratios):
+        # No majority agrees (two axles apart, say): nothing marks one wheel as the outlier.
+        used = list(ratios)
+    outliers = tuple(r.wheel for r in ratios if r not in used)
     total = sum(r.weight for r in used)
     log_r = sum(r.weight * r.log_ratio for r in used) / total
     spread = max(r.log_ratio for r in used) - min(r.log_ratio for r in used)
@@ -156,6 +161,11 @@ def fuse(ratios: Sequence[WheelRatio], tolerance: float, n_points: Mapping[Wheel
     )
 
 
+DEMAND_PROBLEM = "demand"
+SLOPE_PROBLEM = "slope"
+SPREAD_PROBLEM = "spread"
+
+
 def plausibility_problem(
     results: Sequence[ManeuverResult],
     tiers: Sequence[FusedRatio | None],
@@ -163,9 +173,20 @@ def plausibility_problem(
 ) -> str | None:
     """Why the maneuver's inputs cannot be right, or ``None``. The message names the likely
     cause (one configuration field or mapping to check)."""
+    found = plausibility_check(results, tiers, cfg)
+    return None if found is None else found[1]
+
+
+def plausibility_check(
+    results: Sequence[ManeuverResult],
+    tiers: Sequence[FusedRatio | None],
+    cfg: ClassifierConfig,
+) -> tuple[str, str] | None:
+    """(kind, message) of the first implausibility found (kind ``"demand"``, ``"slope"`` or
+    ``"spread"``), or ``None``."""
     top = max((r.demand for r in results), default=0.0)
     if top > cfg.max_plausible_mu:
-        return (
+        return DEMAND_PROBLEM, (
             f"friction demand {top:.2f} is beyond what tyres can give (> {cfg.max_plausible_mu}):"
             " check estimator.vehicle.mass_kg, braking.brake_share and braking.braked_wheels"
         )
@@ -175,17 +196,16 @@ def plausibility_problem(
             if fit is not None and fit.k is not None and fit.n_points >= 10 and (
                 fit.mu_span >= 0.1 and not lo <= fit.k <= hi
             ):
-                return (
+                return SLOPE_PROBLEM, (
                     f"slip slope k = {fit.k:.1f} of wheel {r.wheel.upper()} is outside the "
                     f"physical range [{lo:g}, {hi:g}]: check the velocity source (reference "
                     "wheels that are braked?), vehicle.effective_radius_m and the wheel mapping"
                 )
     for fused in tiers:
-        # One outlier among agreeing wheels is left out; no majority, or a spread beyond the
-        # wheels' scatter among the rest, means the inputs do not fit the car.
-        if fused is not None and (fused.spread > cfg.max_wheel_spread
-                                  or (fused.outliers and len(fused.outliers) >= len(fused.used))):
-            return (
+        # One wheel's outlier is left out of the ratio; wheels spread beyond anything their
+        # scatter and the axles' differences explain mean the inputs do not fit the car.
+        if fused is not None and fused.spread > cfg.max_wheel_spread:
+            return SPREAD_PROBLEM, (
                 f"braked wheels disagree by {100.0 * (math.exp(fused.spread) - 1.0):.0f} % in k: "
                 "check the wheel mapping (can.wheels), braking.brake_share and "
                 "vehicle.static_load_n"
@@ -211,21 +231,22 @@ def classify_vehicle(
     unstable = tuple(r.wheel for r in results if r.unstable)
 
     def make(cls: FrictionClass, basis: str | None, fused: FusedRatio | None = None,
-             cut: float | None = None, ref: float = k_star, plausible: bool = True,
-             problem: str | None = None) -> VehicleEstimate:
+             cut: float | None = None, ref: float = k_star,
+             problem: tuple[str, str] | None = None) -> VehicleEstimate:
         ratio = fused.ratio if fused is not None else None
         return VehicleEstimate(
             friction_class=cls, basis=basis, mu_cut=cut, ratio=ratio,
             k=ref * ratio if ratio is not None else None, k_star=ref, demand=demand,
             wheels=fused.used if fused is not None else (),
             outliers=fused.outliers if fused is not None else (),
-            plausible=plausible, problem=problem, unstable_wheels=unstable,
+            plausible=problem is None, problem=problem[1] if problem else None,
+            problem_kind=problem[0] if problem else None, unstable_wheels=unstable,
             n_points=fused.n_points if fused is not None else 0, t_start=t_start, t_end=t_end,
         )
 
-    problem = plausibility_problem(results, (main, light), cfg)
+    problem = plausibility_check(results, (main, light), cfg)
     if problem is not None:
-        return make(FrictionClass.NOT_AVAILABLE, None, plausible=False, problem=problem)
+        return make(FrictionClass.NOT_AVAILABLE, None, problem=problem)
     if demand >= cfg.high_bound_mu:
         return make(FrictionClass.HIGH, DEMAND)
     if abs_reported or len(unstable) >= min(2, len(results)):

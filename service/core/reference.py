@@ -14,6 +14,16 @@ on the simulator (``docs/results/production.md``):
   Gustafsson's slip-slope monitoring) on the standardised residuals z = (log k − log k*)/scale
   of proven brakes raises an alarm when g = Σ(|z| − drift) exceeds ``change_threshold``; the
   reference then restarts from the brakes that raised it.
+- **A wearing tyre drifts, and a mean lags.** The buffer's mean refers to its middle, ten proven
+  brakes (about thirty brakes) back: on the thesis's drift drive (slope halving over 100
+  brakes) that lag was 6 %, the whole 94 % margin. Each value is stored with the brake count at
+  which it was measured; from five values on, a least-squares line through them (winsorised
+  values, Theil-Sen slope) is fitted, and when its slope is significant (|b| > se) a brake is classified
+  against the line's value at its own brake count (:meth:`TierReference.k_star_at`) instead of
+  the mean, the correction capped at ±``TREND_CAP`` and extrapolated ``TREND_HORIZON`` brakes
+  at most. A steady tyre has no significant slope, so it keeps the mean. Measured on four drift
+  drives of 100 brakes (seeds 203-211, not the results page's): 35 % misclassified with the
+  mean, 9.8 % with the drift; on four thesis drives 1.5 % → 3.5 %.
 - **Axles differ.** Brake share, load-dependent rolling radius and tyres give each wheel its
   own k. Each wheel i carries a log factor bᵢ against the vehicle scale, learned from every
   plausible maneuver in which two or more wheels gave a trusted k (the ratio between wheels on
@@ -35,6 +45,14 @@ WINSOR = 2.5
 PRIOR_UNTIL = 3
 """The factory value counts as one value while fewer than this many brakes are buffered."""
 MAD_TO_SIGMA = 1.4826
+TREND_MIN = 5
+"""Values needed before a drift of k with tyre use is estimated."""
+TREND_T = 1.0
+"""A drift is used only when its slope exceeds this many standard errors."""
+TREND_CAP = 0.2
+"""Largest correction (log, ≈ 20 %) the drift may make to the mean."""
+TREND_HORIZON = 30.0
+"""Brakes beyond the newest proven one over which the drift is extrapolated, at most."""
 
 
 @dataclass(frozen=True)
@@ -98,12 +116,15 @@ class TierReference:
         self._threshold = change_threshold
         self._drift = change_drift
         self._values: deque[float] = deque(maxlen=capacity)
+        self._at: deque[float] = deque(maxlen=capacity)
+        """Brake count at which each value was measured (tyre use)."""
         # CUSUM sums and the values that built them (the new tyre's evidence on an alarm).
         self._g_pos = 0.0
         self._g_neg = 0.0
-        self._run_pos: list[float] = []
-        self._run_neg: list[float] = []
+        self._run_pos: list[tuple[float, float]] = []
+        self._run_neg: list[tuple[float, float]] = []
         self.changes = 0
+        self._trend: tuple[float, float, float] | None = None
         self._reference = self._compute()
 
     # -- queries -----------------------------------------------------------------------------
@@ -128,12 +149,20 @@ class TierReference:
         """The buffered log k, oldest first."""
         return tuple(self._values)
 
+    @property
+    def newest_at(self) -> float | None:
+        """Brake count of the newest buffered value."""
+        return self._at[-1] if self._at else None
+
     # -- updates -----------------------------------------------------------------------------
 
-    def add(self, k: float) -> CalibrationUpdate:
-        """Admit the k of one demand-proven brake (µ per unit slip, > 0)."""
+    def add(self, k: float, at: float | None = None) -> CalibrationUpdate:
+        """Admit the k of one demand-proven brake (µ per unit slip, > 0) measured at brake
+        count ``at`` (default: one after the newest)."""
         if not (k > 0.0 and math.isfinite(k)):
             raise ValueError(f"k must be a positive number, got {k}")
+        if at is None:
+            at = self._at[-1] + 1.0 if self._at else 0.0
         x = math.log(k)
         before = self._reference
         z = (x - math.log(before.k_star)) / before.scatter
@@ -142,27 +171,31 @@ class TierReference:
             # Page's two-sided CUSUM on the standardised residual.
             self._g_pos = max(0.0, self._g_pos + z - self._drift)
             self._g_neg = max(0.0, self._g_neg - z - self._drift)
-            self._run_pos = [*self._run_pos, x] if self._g_pos > 0.0 else []
-            self._run_neg = [*self._run_neg, x] if self._g_neg > 0.0 else []
+            self._run_pos = [*self._run_pos, (at, x)] if self._g_pos > 0.0 else []
+            self._run_neg = [*self._run_neg, (at, x)] if self._g_neg > 0.0 else []
             if self._g_pos > self._threshold or self._g_neg > self._threshold:
                 run = self._run_pos if self._g_pos > self._threshold else self._run_neg
                 self._restart(run)
                 changed = True
         if not changed:
             self._values.append(x)
+            self._at.append(at)
         self._reference = self._compute()
         return CalibrationUpdate(before.k_star, self._reference.k_star, changed, z)
 
-    def _restart(self, evidence: Iterable[float]) -> None:
-        self._values = deque(list(evidence)[-self.capacity :], maxlen=self.capacity)
+    def _restart(self, evidence: Iterable[tuple[float, float]]) -> None:
+        kept = list(evidence)[-self.capacity :]
+        self._values = deque((x for _, x in kept), maxlen=self.capacity)
+        self._at = deque((a for a, _ in kept), maxlen=self.capacity)
         self._g_pos = self._g_neg = 0.0
         self._run_pos = []
         self._run_neg = []
         self.changes += 1
 
-    def restart_from(self, k_values: Iterable[float]) -> None:
-        """Restart from these brakes' k (another tier detected a change of tyre)."""
-        self._restart(math.log(k) for k in k_values if k > 0.0 and math.isfinite(k))
+    def restart_from(self, k_values: Iterable[tuple[float, float]]) -> None:
+        """Restart from these brakes' (brake count, k) (another tier detected a change of
+        tyre)."""
+        self._restart((a, math.log(k)) for a, k in k_values if k > 0.0 and math.isfinite(k))
         self._reference = self._compute()
 
     def _compute(self) -> ReferenceSlope:
@@ -178,8 +211,48 @@ class TierReference:
             mad = _median([abs(v - centre) for v in vals])
             scale = max(self._floor, MAD_TO_SIGMA * mad)
         lo, hi = centre - WINSOR * scale, centre + WINSOR * scale
-        mean = sum(min(max(v, lo), hi) for v in pool) / len(pool)
-        return ReferenceSlope(math.exp(mean), "adaptive", n, scale, self.changes)
+        clipped = [min(max(v, lo), hi) for v in pool]
+        mean = sum(clipped) / len(pool)
+        self._trend = None
+        if n >= TREND_MIN:
+            self._trend = self._fit_drift(clipped[:n], mean)
+        ref = ReferenceSlope(math.exp(mean), "adaptive", n, scale, self.changes)
+        if self._trend is not None:
+            ref = ReferenceSlope(self.k_star_at(self._at[-1], mean), "adaptive", n, scale,
+                                 self.changes)
+        return ref
+
+    def _fit_drift(self, xs: Sequence[float], mean: float) -> tuple[float, float, float] | None:
+        """(slope per brake, mean brake count, mean log k) of the drift line through the
+        buffer when its slope is significant, else ``None``. The slope is Theil and Sen's
+        median of pairwise slopes, so one outlying brake cannot tilt it; its standard error
+        is taken from the robust scatter of the residuals."""
+        ats = list(self._at)
+        n = len(xs)
+        a_mean = sum(ats) / n
+        sxx = sum((a - a_mean) ** 2 for a in ats)
+        if sxx <= 0.0 or n <= 2:
+            return None
+        slopes = [(xs[j] - xs[i]) / (ats[j] - ats[i]) for i in range(n) for j in range(i + 1, n)
+                  if ats[j] != ats[i]]
+        if not slopes:
+            return None
+        b = _median(slopes)
+        resid = [x - mean - b * (a - a_mean) for a, x in zip(ats, xs, strict=True)]
+        scale = max(self._floor, MAD_TO_SIGMA * _median([abs(r) for r in resid]))
+        se = scale / math.sqrt(sxx)
+        return (b, a_mean, mean) if abs(b) > TREND_T * se else None
+
+    def k_star_at(self, at: float, mean: float | None = None) -> float:
+        """k* for a brake at brake count ``at``: the drift line's value there when the buffer
+        shows a significant drift (capped, extrapolated ``TREND_HORIZON`` brakes at most),
+        else the buffer's mean."""
+        trend = self._trend
+        if trend is None or not self._at:
+            return self._reference.k_star if mean is None else math.exp(mean)
+        b, a_mean, centre = trend
+        at = min(at, self._at[-1] + TREND_HORIZON)
+        return math.exp(centre + max(-TREND_CAP, min(TREND_CAP, b * (at - a_mean))))
 
     # -- persistence -------------------------------------------------------------------------
 
@@ -188,15 +261,16 @@ class TierReference:
         return {
             "k_star": self._reference.k_star,
             "source": self._reference.source,
-            "log_k": list(self._values),
+            "values": [[a, x] for a, x in zip(self._at, self._values, strict=True)],
             "changes": self.changes,
-            "cusum": [self._g_pos, self._g_neg, list(self._run_pos), list(self._run_neg)],
+            "cusum": [self._g_pos, self._g_neg, [list(p) for p in self._run_pos],
+                      [list(p) for p in self._run_neg]],
         }
 
     def load_json_dict(self, data: Mapping[str, Any]) -> None:
         """Restore from :meth:`to_json_dict` output; raises ``ValueError``/``TypeError``/
         ``KeyError`` on malformed data (the reference is unchanged then)."""
-        vals = [_log_k(v) for v in data["log_k"]]
+        pairs = [_pair(p) for p in data["values"]]
         changes = int(data.get("changes", 0))
         if changes < 0:
             raise ValueError("changes must be >= 0")
@@ -204,13 +278,23 @@ class TierReference:
         g_pos, g_neg = float(cusum[0]), float(cusum[1])
         if not (0.0 <= g_pos < 1e6 and 0.0 <= g_neg < 1e6):
             raise ValueError("CUSUM sums out of range")
-        run_pos = [_log_k(v) for v in cusum[2]]
-        run_neg = [_log_k(v) for v in cusum[3]]
-        self._values = deque(vals[-self.capacity :], maxlen=self.capacity)
+        run_pos = [_pair(p) for p in cusum[2]]
+        run_neg = [_pair(p) for p in cusum[3]]
+        pairs = pairs[-self.capacity :]
+        self._values = deque((x for _, x in pairs), maxlen=self.capacity)
+        self._at = deque((a for a, _ in pairs), maxlen=self.capacity)
         self.changes = changes
         self._g_pos, self._g_neg = g_pos, g_neg
         self._run_pos, self._run_neg = run_pos, run_neg
         self._reference = self._compute()
+
+
+def _pair(p: Any) -> tuple[float, float]:
+    a, x = p
+    at = float(a)
+    if not (math.isfinite(at) and 0.0 <= at < 1e12):
+        raise ValueError(f"brake count {a!r} is out of range")
+    return at, _log_k(x)
 
 
 def _log_k(v: Any) -> float:
