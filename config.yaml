@@ -28,6 +28,9 @@ estimator:
 
   velocity:
     reference_wheels: [rl, rr]   # free-rolling wheels giving ground speed; [] = separate input
+    wheel_speed_lag_s: 0.005     # a wheel speed refers to this long before its frame (a separate
+                                 # ground speed is advanced to that instant)
+    smoothing: true              # ground speed at the points' instant by a local quadratic fit
 
   braking:
     braked_wheels: [fl]          # the thesis brakes the front-left wheel only
@@ -53,6 +56,7 @@ estimator:
     end_hold_s: 0.2
     max_duration_s: 20.0
     mu_cut: 0.4                  # k is read at this friction demand (k_0.4)
+    light_mu_cut: 0.25           # and at this one for light brakes (null: no light tier)
     max_slip: 0.15               # beyond: wheel unstable, not fitted
     max_slip_rate_per_s: 2.0
 
@@ -62,10 +66,20 @@ estimator:
     low_ratio: null              # optional LOW level, e.g. 0.75
     high_bound_mu: 0.71          # µmax a HIGH verdict promises
     max_age_s: 600.0             # an estimate older than this is NOT_AVAILABLE
+    light_high_ratio: null       # the light tier's HIGH line (null: a light brake never says HIGH)
+    light_reduced_ratio: 0.90    # a light brake at or below this ratio is REDUCED
+    outlier_tolerance: 0.12      # a wheel this far (log k ratio) from the median is left out
+    max_plausible_mu: 1.3        # a held demand beyond this: implausible inputs, no verdict
+    plausible_k: [5.0, 100.0]    # slip slopes a tyre can have
+    max_wheel_spread: 0.35       # wheels spreading more (log): implausible, no verdict
 
   calibration:
-    mu_cal: 0.6                  # demand that proves a high-friction road
-    buffer_maneuvers: 10
+    mu_cal: 0.6                  # vehicle demand that proves a high-friction road
+    buffer_maneuvers: 10         # proven brakes k* is formed from (winsorised mean, drift line)
+    scatter_floor: 0.03          # smallest brake-to-brake scatter of log k assumed
+    change_threshold: 6.0        # CUSUM alarm (scatters): a change of tyre restarts k*
+    change_drift: 0.5
+    offset_maneuvers: 20         # maneuvers each wheel's factor against the front axle averages
 
 can:                             # role mapping: which frames feed the estimator
   # dbc: /etc/roadfriction/vehicle.dbc   # the vehicle's DBC (relative: to this file); unset:

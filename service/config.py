@@ -201,8 +201,14 @@ class ClassifierConfig(_Model):
     high_bound_mu: Annotated[float, Field(gt=0.1, lt=2, allow_inf_nan=False)] = 0.71
     """µmax that a HIGH verdict promises; a stable demand beyond it proves HIGH on its own."""
     max_age_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 600.0
-    light_high_ratio: Fraction = 0.94
-    """The light tier's HIGH line: k at ``maneuver.light_mu_cut`` over its own reference."""
+    light_high_ratio: Annotated[float, Field(gt=0, lt=2, allow_inf_nan=False)] | None = None
+    """The light tier's HIGH line (k at ``maneuver.light_mu_cut`` over its own reference);
+    ``null``: a light brake never says HIGH. Its fit spans half the µ range of a 0.4 fit, and
+    with a ground-speed sensor's noise its ratio scatters ±15 % on dry road: on the simulated
+    four-wheel drives a HIGH line let lubricated light brakes through."""
+    light_reduced_ratio: Fraction = 0.90
+    """The light tier's REDUCED line: a light brake whose ratio is at or below it is REDUCED
+    (evidence of a slippery road); between the two lines it gives no verdict."""
     outlier_tolerance: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.12
     """A wheel whose ratio k/k*ᵢ is further than this (in log, ≈ 12 %) from the wheels' weighted
     median is left out of the vehicle's ratio (a single wheel's outlier must not decide)."""
@@ -221,6 +227,8 @@ class ClassifierConfig(_Model):
     def _ratios_ordered(self) -> ClassifierConfig:
         if self.low_ratio is not None and self.low_ratio >= self.high_ratio:
             raise ValueError("low_ratio must be below high_ratio")
+        if self.light_high_ratio is not None and self.light_high_ratio <= self.light_reduced_ratio:
+            raise ValueError("light_high_ratio must be above light_reduced_ratio")
         if self.plausible_k[0] >= self.plausible_k[1]:
             raise ValueError("plausible_k must be [low, high] with low < high")
         return self

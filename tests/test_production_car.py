@@ -128,12 +128,18 @@ def test_a_change_of_tyre_restarts_the_reference_within_two_brakes() -> None:
     ref = TierReference(10, 30.0)
     for i in range(8):
         ref.add(30.0 * (1.0 + 0.01 * ((-1) ** i)))
+    before = ref.k_star
+    # Two proven brakes at a soapy road's k (demand 0.6-0.7, below the HIGH bound): held out,
+    # no restart: a lubricated brake never enters the calibration.
+    assert not ref.add(21.0).changed and not ref.add(21.0).changed
+    assert ref.k_star == pytest.approx(before, rel=1e-9) and ref.changes == 0
+    # A softer tyre on a road proven above the HIGH bound: restarted on the second brake.
     changed_at = None
     for n in range(1, 5):
-        if ref.add(21.0).changed:
+        if ref.add(21.0, certain=n == 1).changed:
             changed_at = n
             break
-    assert changed_at is not None and changed_at <= 2
+    assert changed_at == 2
     assert ref.k_star == pytest.approx(21.0, rel=1e-6)
     assert ref.changes == 1
 
@@ -165,13 +171,17 @@ def test_reference_round_trips_and_rejects_garbage() -> None:
 
 
 def test_wheel_factors_learn_a_softer_rear_axle() -> None:
-    factors = WheelFactors(["fl", "fr", "rl", "rr"], window=20)
+    factors = WheelFactors(["fl", "fr", "rl", "rr"], window=20, anchors=["fl", "fr"])
     for i in range(30):
         road = 30.0 * (0.75 if i % 3 == 0 else 1.0)  # any surface: the ratio is the same
         factors.update({"fl": road, "fr": road, "rl": 0.88 * road, "rr": 0.88 * road})
     rear_vs_front = factors.factor("rl") / factors.factor("fl")
     assert rear_vs_front == pytest.approx(0.88, rel=0.01)
-    assert sum(factors.offsets.values()) == pytest.approx(0.0, abs=1e-9)
+    # The vehicle scale is the front axle's: its factors stay at 1, even when a maneuver
+    # gives a fit for the front wheels only.
+    factors.update({"fl": 31.0, "fr": 29.0})
+    assert factors.offsets["fl"] + factors.offsets["fr"] == pytest.approx(0.0, abs=1e-9)
+    assert factors.factor("fl") == pytest.approx(1.0, abs=0.01)
 
 
 # -- state migration ----------------------------------------------------------------------------

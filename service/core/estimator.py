@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 from service.config import WHEELS, EstimatorConfig, Wheel
@@ -111,6 +111,8 @@ class VehicleRecord:
         calibration_admitted: its k entered the reference (a stable, plausible demand ≥ µcal).
         k_star_before, k_star_after: the main tier's k* before and after.
         tyre_change: the change detector fired on it; the reference restarted.
+        tiers: per µcut tier (main, light) the fused ratio and the k* it was formed against,
+            whether or not the verdict came from it (``None`` where no wheel had a fit).
     """
 
     estimate: VehicleEstimate
@@ -120,6 +122,7 @@ class VehicleRecord:
     k_star_before: float
     k_star_after: float
     tyre_change: bool
+    tiers: dict[float, tuple[float, float] | None] = field(default_factory=dict)
 
 
 class Verdict(NamedTuple):
@@ -253,8 +256,10 @@ class FrictionEstimator:
             cal.change_threshold, cal.change_drift,
         )
         """k* at the light tier's µcut."""
-        self.factors = WheelFactors(wheels, cal.offset_maneuvers)
-        self.light_factors = WheelFactors(wheels, cal.offset_maneuvers)
+        top = max(ch.share for ch in self.channels) if self.channels else 0.0
+        anchors = [ch.wheel for ch in self.channels if ch.share >= top - 1e-9]
+        self.factors = WheelFactors(wheels, cal.offset_maneuvers, anchors)
+        self.light_factors = WheelFactors(wheels, cal.offset_maneuvers, anchors)
         self._light_cut = config.maneuver.light_mu_cut
         self._group: list[ManeuverResult] = []
         self._group_refs: dict[Wheel, float] = {}
@@ -589,11 +594,12 @@ class FrictionEstimator:
         admitted = clean and est.demand >= cfg.calibration.mu_cal and main is not None
         changed = False
         if admitted and main is not None:
-            update = self.reference.add(k_main * main.ratio, self._maneuver_count)
+            certain = est.demand >= cfg.classifier.high_bound_mu
+            update = self.reference.add(k_main * main.ratio, self._maneuver_count, certain)
             changed = update.changed
             if light is not None:
                 light_update = self.light_reference.add(k_light * light.ratio,
-                                                        self._maneuver_count)
+                                                        self._maneuver_count, certain)
                 if changed and not light_update.changed:
                     self.light_reference.restart_from(
                         [(self._maneuver_count, k_light * light.ratio)])
@@ -616,8 +622,14 @@ class FrictionEstimator:
             for result, wheel_estimate, wheel_ref in records:
                 self.on_maneuver(ManeuverRecord(result, wheel_estimate, wheel_ref, admitted))
         if self.on_vehicle is not None:
+            tiers: dict[float, tuple[float, float] | None] = {
+                cfg.maneuver.mu_cut: (main.ratio, k_main) if main is not None else None,
+            }
+            if self._light_cut is not None:
+                tiers[self._light_cut] = (light.ratio, k_light) if light is not None else None
             self.on_vehicle(VehicleRecord(
                 est, tuple(results), refs, admitted, k_main, self.reference.k_star, changed,
+                tiers,
             ))
         self._group_refs = {}
         return est
@@ -750,7 +762,8 @@ class FrictionEstimator:
                             "starting from the factory k*")
             return warnings
         medians = {w: math.log(sorted(ks)[len(ks) // 2]) for w, ks in per_wheel.items()}
-        mean = sum(medians.values()) / len(medians)
+        anchored = [m for w, m in medians.items() if w in self.factors.anchors]
+        mean = sum(anchored or medians.values()) / len(anchored or medians)
         if len(medians) >= 2:
             for w, m in medians.items():
                 self.factors.offsets[w] = max(-1.0, min(1.0, m - mean))

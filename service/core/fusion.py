@@ -24,7 +24,9 @@ Order of the rules (a maneuver gets the first that applies):
 3. ABS reported, or at least two wheels (one on a one-wheel car) unstable below the HIGH bound:
    REDUCED (``basis`` "limit": the friction limit was found there);
 4. the fused ratio at the main µcut (``basis`` "ratio");
-5. the fused ratio at the light µcut against its own reference (``basis`` "light_ratio");
+5. the fused ratio at the light µcut against its own reference (``basis`` "light_ratio"):
+   REDUCED at or below ``light_reduced_ratio``; HIGH only above ``light_high_ratio`` when one
+   is configured (by default a light brake never promises HIGH); no verdict in between;
 6. otherwise no verdict.
 
 The vehicle demand is the braking force over the braked wheels' load, |F| / Σ Nᵢ, held for three
@@ -254,8 +256,12 @@ def classify_vehicle(
     if main is not None:
         return make(_by_ratio(main.ratio, cfg.high_ratio, cfg.low_ratio), RATIO, main, mu_cut)
     if light is not None and light_mu_cut is not None:
-        return make(_by_ratio(light.ratio, cfg.light_high_ratio, cfg.low_ratio), LIGHT_RATIO,
-                    light, light_mu_cut, k_star_light)
+        high = cfg.light_high_ratio
+        if high is not None and light.ratio > high:
+            return make(FrictionClass.HIGH, LIGHT_RATIO, light, light_mu_cut, k_star_light)
+        if light.ratio <= cfg.light_reduced_ratio:
+            cls = _by_ratio(light.ratio, 1.0, cfg.low_ratio)
+            return make(cls, LIGHT_RATIO, light, light_mu_cut, k_star_light)
     return make(FrictionClass.NOT_AVAILABLE, None)
 
 

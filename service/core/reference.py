@@ -12,18 +12,24 @@ on the simulator (``docs/results/production.md``):
   Until three values are in, the factory value counts as one more value, winsorised likewise.
 - **A change of tyre takes the whole buffer to follow.** A two-sided CUSUM (Page's test, as in
   Gustafsson's slip-slope monitoring) on the standardised residuals z = (log k − log k*)/scale
-  of proven brakes raises an alarm when g = Σ(|z| − drift) exceeds ``change_threshold``; the
-  reference then restarts from the brakes that raised it.
+  of proven brakes raises an alarm when g = Σ(|z| − drift) exceeds ``change_threshold`` and
+  ``CONFIRM`` consecutive proven brakes lie beyond ``OUTLIER_Z`` scatters on that side; the
+  reference then restarts from them. A softer tyre must also be confirmed by a brake whose
+  demand exceeded the HIGH bound (0.71): µcal 0.6 lies inside a soapy road's µmax range
+  (0.45-0.7), so "proven" brakes on soapy road exist, and one of them restarting the reference
+  at a soapy k (what an unconfirmed CUSUM did on the thesis program) turns every later soapy
+  brake into HIGH. Outlying proven brakes are held out of the buffer until they are confirmed.
 - **A wearing tyre drifts, and a mean lags.** The buffer's mean refers to its middle, ten proven
   brakes (about thirty brakes) back: on the thesis's drift drive (slope halving over 100
   brakes) that lag was 6 %, the whole 94 % margin. Each value is stored with the brake count at
-  which it was measured; from five values on, a least-squares line through them (winsorised
-  values, Theil-Sen slope) is fitted, and when its slope is significant (|b| > se) a brake is classified
-  against the line's value at its own brake count (:meth:`TierReference.k_star_at`) instead of
-  the mean, the correction capped at ±``TREND_CAP`` and extrapolated ``TREND_HORIZON`` brakes
-  at most. A steady tyre has no significant slope, so it keeps the mean. Measured on four drift
-  drives of 100 brakes (seeds 203-211, not the results page's): 35 % misclassified with the
-  mean, 9.8 % with the drift; on four thesis drives 1.5 % → 3.5 %.
+  which it was measured; from five values on, a line through them (winsorised values,
+  Theil-Sen slope) is fitted, and when its slope is significant (|b| > 1.5·se) a brake is
+  classified against the line's value at its own brake count (:meth:`TierReference.k_star_at`)
+  instead of the mean, the correction capped at ±``TREND_CAP`` and extrapolated
+  ``TREND_HORIZON`` brakes at most. A steady tyre rarely has a significant slope, so it mostly
+  keeps the mean. Chosen on three drives per program (seeds 211-213, 100 brakes; the results
+  page uses others): drift 44 % misclassified with the plain mean, 9.3 % with the line; the
+  thesis program 2.0 % → 3.3 %, mixed 4.3 % → 5.5 % (the price of following a drift).
 - **Axles differ.** Brake share, load-dependent rolling radius and tyres give each wheel its
   own k. Each wheel i carries a log factor bᵢ against the vehicle scale, learned from every
   plausible maneuver in which two or more wheels gave a trusted k (the ratio between wheels on
@@ -45,13 +51,17 @@ WINSOR = 2.5
 PRIOR_UNTIL = 3
 """The factory value counts as one value while fewer than this many brakes are buffered."""
 MAD_TO_SIGMA = 1.4826
+OUTLIER_Z = 3.0
+"""A proven brake this many scatters from k* is held out of the buffer (unless certain)."""
+CONFIRM = 2
+"""Consecutive outlying proven brakes on one side that confirm a change of tyre."""
 TREND_MIN = 5
 """Values needed before a drift of k with tyre use is estimated."""
-TREND_T = 1.0
+TREND_T = 1.5
 """A drift is used only when its slope exceeds this many standard errors."""
 TREND_CAP = 0.2
 """Largest correction (log, ≈ 20 %) the drift may make to the mean."""
-TREND_HORIZON = 30.0
+TREND_HORIZON = 20.0
 """Brakes beyond the newest proven one over which the drift is extrapolated, at most."""
 
 
@@ -121,8 +131,8 @@ class TierReference:
         # CUSUM sums and the values that built them (the new tyre's evidence on an alarm).
         self._g_pos = 0.0
         self._g_neg = 0.0
-        self._run_pos: list[tuple[float, float]] = []
-        self._run_neg: list[tuple[float, float]] = []
+        self._run_pos: list[tuple[float, float, float]] = []
+        self._run_neg: list[tuple[float, float, float]] = []
         self.changes = 0
         self._trend: tuple[float, float, float] | None = None
         self._reference = self._compute()
@@ -156,9 +166,16 @@ class TierReference:
 
     # -- updates -----------------------------------------------------------------------------
 
-    def add(self, k: float, at: float | None = None) -> CalibrationUpdate:
+    def add(self, k: float, at: float | None = None, certain: bool = False
+            ) -> CalibrationUpdate:
         """Admit the k of one demand-proven brake (µ per unit slip, > 0) measured at brake
-        count ``at`` (default: one after the newest)."""
+        count ``at`` (default: one after the newest). ``certain``: its demand also exceeded
+        the HIGH bound, so the road cannot have been lubricated.
+
+        A brake further than ``OUTLIER_Z`` scatters from k* is held out of the buffer unless
+        certain (µcal 0.6 lies inside the µmax range of a soapy road, 0.45-0.7, so a "proven"
+        brake can still be a lubricated one); it counts as evidence of a change of tyre.
+        """
         if not (k > 0.0 and math.isfinite(k)):
             raise ValueError(f"k must be a positive number, got {k}")
         if at is None:
@@ -167,17 +184,26 @@ class TierReference:
         before = self._reference
         z = (x - math.log(before.k_star)) / before.scatter
         changed = False
+        keep = True
         if len(self._values) >= PRIOR_UNTIL:
-            # Page's two-sided CUSUM on the standardised residual.
+            # Page's two-sided CUSUM on the standardised residual, confirmed by consecutive
+            # outlying brakes on the same side.
             self._g_pos = max(0.0, self._g_pos + z - self._drift)
             self._g_neg = max(0.0, self._g_neg - z - self._drift)
-            self._run_pos = [*self._run_pos, (at, x)] if self._g_pos > 0.0 else []
-            self._run_neg = [*self._run_neg, (at, x)] if self._g_neg > 0.0 else []
-            if self._g_pos > self._threshold or self._g_neg > self._threshold:
-                run = self._run_pos if self._g_pos > self._threshold else self._run_neg
-                self._restart(run)
-                changed = True
-        if not changed:
+            entry = (at, x, 1.0 if certain else 0.0)
+            self._run_pos = [*self._run_pos, entry] if z > OUTLIER_Z else []
+            self._run_neg = [*self._run_neg, entry] if z < -OUTLIER_Z else []
+            keep = abs(z) <= OUTLIER_Z or certain
+            for run, g in ((self._run_pos, self._g_pos), (self._run_neg, self._g_neg)):
+                # A softer tyre must be confirmed on a road proven above the HIGH bound: two
+                # soapy brakes that reached µcal would otherwise look exactly like it.
+                softer = run is self._run_neg
+                if (g > self._threshold and len(run) >= CONFIRM
+                        and (not softer or any(c > 0.0 for _, _, c in run))):
+                    self._restart((a, v) for a, v, _ in run)
+                    changed = True
+                    break
+        if not changed and keep:
             self._values.append(x)
             self._at.append(at)
         self._reference = self._compute()
@@ -278,8 +304,8 @@ class TierReference:
         g_pos, g_neg = float(cusum[0]), float(cusum[1])
         if not (0.0 <= g_pos < 1e6 and 0.0 <= g_neg < 1e6):
             raise ValueError("CUSUM sums out of range")
-        run_pos = [_pair(p) for p in cusum[2]]
-        run_neg = [_pair(p) for p in cusum[3]]
+        run_pos = [_triple(p) for p in cusum[2]]
+        run_neg = [_triple(p) for p in cusum[3]]
         pairs = pairs[-self.capacity :]
         self._values = deque((x for _, x in pairs), maxlen=self.capacity)
         self._at = deque((a for a, _ in pairs), maxlen=self.capacity)
@@ -287,6 +313,12 @@ class TierReference:
         self._g_pos, self._g_neg = g_pos, g_neg
         self._run_pos, self._run_neg = run_pos, run_neg
         self._reference = self._compute()
+
+
+def _triple(p: Any) -> tuple[float, float, float]:
+    a, x, c = p
+    at, lk = _pair((a, x))
+    return at, lk, 1.0 if float(c) else 0.0
 
 
 def _pair(p: Any) -> tuple[float, float]:
@@ -309,17 +341,20 @@ class WheelFactors:
 
     Fitted online to the two-way model log kₘᵢ = aₘ + bᵢ (maneuver m, wheel i): for each
     maneuver aₘ is the mean of log kⱼ − bⱼ over its wheels, and each bᵢ moves towards
-    log kᵢ − aₘ by a running mean over the last ``window`` maneuvers. The changes are
-    re-centred over the maneuver's wheels so that Σbᵢ stays fixed (a and b are identifiable
-    only up to a constant; the vehicle scale is that of the wheels' mean).
+    log kᵢ − aₘ by a running mean over the last ``window`` maneuvers. a and b are identifiable
+    only up to a constant: the vehicle scale is fixed to the *anchor* wheels (those with the
+    largest brake share, which reach µcut first and most often), whose mean factor stays 0 —
+    so k* means the same thing in every maneuver, whichever wheels it had a fit for.
     """
 
-    def __init__(self, wheels: Sequence[str], window: int = 20) -> None:
+    def __init__(self, wheels: Sequence[str], window: int = 20,
+                 anchors: Sequence[str] | None = None) -> None:
         if window < 1:
             raise ValueError("window must be at least 1")
         self._window = window
         self.offsets: dict[str, float] = dict.fromkeys(wheels, 0.0)
         self.counts: dict[str, int] = dict.fromkeys(wheels, 0)
+        self.anchors = tuple(anchors) if anchors else tuple(wheels[:1])
 
     def factor(self, wheel: str) -> float:
         """e^{bᵢ}: the wheel's k relative to the vehicle scale."""
@@ -330,9 +365,11 @@ class WheelFactors:
         return math.log(k) - self.offsets.get(wheel, 0.0)
 
     def update(self, ks: Mapping[str, float]) -> None:
-        """Learn from one maneuver's trusted k per wheel (needs two wheels or more)."""
+        """Learn from one maneuver's trusted k per wheel (needs two wheels or more, one of
+        them an anchor: otherwise the maneuver cannot be put on the vehicle scale)."""
         wheels = [w for w in ks if w in self.offsets and ks[w] > 0.0 and math.isfinite(ks[w])]
-        if len(wheels) < 2:
+        anchors = [w for w in wheels if w in self.anchors]
+        if len(wheels) < 2 or not anchors:
             return
         a = sum(math.log(ks[w]) - self.offsets[w] for w in wheels) / len(wheels)
         steps = {}
@@ -340,9 +377,10 @@ class WheelFactors:
             self.counts[w] += 1
             gain = 1.0 / min(self.counts[w], self._window)
             steps[w] = gain * (math.log(ks[w]) - a - self.offsets[w])
-        mean_step = sum(steps.values()) / len(steps)
+        # Keep the anchors' mean factor where it was (0): the scale does not wander.
+        shift = sum(steps[w] for w in anchors) / len(anchors)
         for w in wheels:
-            self.offsets[w] += steps[w] - mean_step
+            self.offsets[w] = max(-1.0, min(1.0, self.offsets[w] + steps[w] - shift))
 
     def to_json_dict(self) -> dict[str, Any]:
         """State for persistence."""

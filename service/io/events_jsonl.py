@@ -18,7 +18,9 @@ the ratio), ``outliers`` (left out), ``friction_class``, ``basis`` (``ratio``/``
 that tier), ``friction_demand`` (vehicle demand), ``plausible``, ``problem`` (the likely cause
 when not plausible), ``unstable_wheels``, ``calibration_admitted``, ``k_star_before``,
 ``k_star_after`` (main tier), ``tyre_change`` (the change detector restarted the reference),
-``per_wheel`` (wheel → {k, k_ref, k_light, demand, unstable}), ``qualifier``, ``n_points``.
+``per_wheel`` (wheel → {k, k_ref, k_light, demand, unstable}), ``tiers`` (µcut → {ratio, k,
+k_ref}: the fused evidence of each tier, whatever the verdict's basis; null where no wheel had
+a fit), ``qualifier``, ``n_points``.
 """
 
 from __future__ import annotations
@@ -105,6 +107,11 @@ def vehicle_event_dict(record: VehicleRecord, qualifier: Qualifier) -> dict[str,
         "k_star_after": _num(record.k_star_after),
         "tyre_change": record.tyre_change,
         "per_wheel": per_wheel,
+        "tiers": {
+            f"{cut:g}": None if tier is None else
+            {"ratio": _num(tier[0]), "k": _num(tier[0] * tier[1]), "k_ref": _num(tier[1])}
+            for cut, tier in record.tiers.items()
+        },
         "qualifier": qualifier.name,
         "n_points": e.n_points,
     }
