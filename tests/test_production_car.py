@@ -134,6 +134,9 @@ def test_a_change_of_tyre_restarts_the_reference_within_two_brakes() -> None:
     assert not ref.add(21.0).changed and not ref.add(21.0).changed
     assert ref.k_star == pytest.approx(before, rel=1e-9) and ref.changes == 0
     # A softer tyre on a road proven above the HIGH bound: restarted on the second brake.
+    ref = TierReference(10, 30.0)
+    for i in range(8):
+        ref.add(30.0 * (1.0 + 0.01 * ((-1) ** i)))
     changed_at = None
     for n in range(1, 5):
         if ref.add(21.0, certain=n == 1).changed:
