@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import platform
+from concurrent.futures import ProcessPoolExecutor
 import sys
 import time
 from collections.abc import Sequence
@@ -28,15 +29,47 @@ for p in (REPO, REPO / "benchmarks"):
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
+import can  # noqa: E402
+import numpy as np  # noqa: E402
 import reproduce_thesis as rt  # noqa: E402
 
 from service.config import Config  # noqa: E402
 from service.io.config_file import load_config  # noqa: E402
 from service.scoring import AFTER_CHANGE, COVERAGE_DEMAND, Score, score  # noqa: E402
+from service.sim.drive import SimulationConfig, Simulator  # noqa: E402
+from service.sim.maneuver import Program  # noqa: E402
 from service.sim.scenario import build_program  # noqa: E402
+from service.sim.sensors import GroundSpeedSensorConfig  # noqa: E402
 from service.sim.truth import REPLAY_CONFIGS  # noqa: E402
 
 PROGRAMS = ("thesis", "mixed", "fourwheel", "drift", "swap")
+LIMITS = {"thesis": 0.05, "mixed": 0.05, "fourwheel": 0.05, "drift": 0.10, "swap": 0.10}
+"""Misclassification targets per program; every program: 0 dangerous, coverage ≥ 90 %."""
+COVERAGE_TARGET = 0.90
+AFTER_CHANGE_TARGET = 5
+DESIGN = """## How the vehicle verdict is formed, and why
+
+- **Fusion** (`service/core/fusion.py`): per µcut tier, each braked wheel's ratio k/k*ᵢ
+  against its own reference, weighted by its fit's precision (relative standard error from
+  the RLS residuals and covariance, with a 2 % floor for the error all wheels share); a wheel
+  further than 12 % from the weighted median is left out. The alternatives are in the table
+  of variants: without outlier rejection a single wheel with a bad fit moves the vehicle's
+  ratio (more errors on the four-wheel programs); the earlier rule, the most cautious wheel,
+  called about half of the dry brakes of a four-wheel car REDUCED.
+- **Demand** is |F| / ΣNᵢ over the braked wheels: never more than the most utilised wheel's
+  |µ|, whatever the brake shares, so a wrong share cannot prove a soapy road high.
+- **Reference** (`service/core/reference.py`): one value per demand-proven brake, winsorised
+  mean (one brake moves k* by at most 2.5 scatters / n), a Theil–Sen drift line for a wearing
+  tyre, a change of tyre confirmed by two outlying proven brakes (a softer one by a brake
+  above the HIGH bound, because µcal 0.6 lies inside a soapy road's µmax range). Each wheel
+  has a factor against the front axle, learned on any road.
+- **Light tier**: k at |µ| = 0.25 against its own reference, calibrated from the same proven
+  brakes; it says REDUCED at or below 0.90 and never HIGH by default (with a HIGH line at
+  0.94 lubricated light brakes were called HIGH on the four-wheel drives).
+- **Ground speed**: a held ground-speed value is advanced by a·age to the wheel speeds'
+  instant (this removed a −7 % bias of k on four-wheel brakes) and smoothed by a local
+  quadratic fit at the points' instant.
+"""
 TARGETS = {
     "thesis": "≤ 5 %, 0 dangerous, coverage ≥ 90 %",
     "mixed": "≤ 5 %, 0 dangerous, coverage ≥ 90 %",
@@ -62,12 +95,21 @@ def pct(x: float | None) -> str:
     return "–" if x is None else f"{100.0 * x:.1f} %"
 
 
-def run_program(name: str, n: int, seed: int, variants: bool
+def simulate_quiet(program: Program, seed: int) -> rt.Drive:
+    """Like ``reproduce_thesis.simulate`` with a ground-speed sensor that has no noise."""
+    cfg = SimulationConfig(ground_sensor=GroundSpeedSensorConfig(noise_rms_mps=0.0))
+    frames: list[can.Message] = []
+    sim = Simulator(program, seed, cfg)
+    truth = sim.run(frames.append)
+    return rt.Drive(program, seed, frames, truth, np.zeros((0, 3)), sim.sim_time_s, 0.0, cfg)
+
+
+def run_program(name: str, n: int, seed: int, variants: bool, quiet: bool = False
                 ) -> tuple[dict[str, Score], float, float]:
     """Simulate ``name`` and score the default estimator (and the variants)."""
     program = build_program(name, n, seed)
     t0 = time.perf_counter()
-    drive = rt.simulate(program, seed)
+    drive = simulate_quiet(program, seed) if quiet else rt.simulate(program, seed)
     sim_s = time.perf_counter() - t0
     cfg_path = Path(REPLAY_CONFIGS[program.brake_mode])
     base = load_config(REPO / cfg_path)
@@ -81,6 +123,31 @@ def run_program(name: str, n: int, seed: int, variants: bool
         run = rt.run_pipeline(drive, cfg, cfg_path)
         scores[key] = score(truth, run.vehicle_events)
     return scores, sim_s, time.perf_counter() - t1
+
+
+def shortfalls(name: str, s: Score) -> list[str]:
+    """Each target of ``name`` as met, or missed by how much."""
+    out = []
+    rate = s.error_rate
+    limit = LIMITS[name]
+    if rate is not None and rate > limit:
+        out.append(f"misclassified {pct(rate)}, target missed by {100 * (rate - limit):.1f} "
+                   "points")
+    else:
+        out.append(f"misclassified {pct(rate)} (target ≤ {100 * limit:.0f} %) met")
+    out.append(f"{s.dangerous} dangerous" + (" (target 0 met)" if s.dangerous == 0
+                                             else ", target 0 MISSED"))
+    cov = s.coverage
+    if cov is not None and cov < COVERAGE_TARGET:
+        out.append(f"coverage {pct(cov)}, target missed by "
+                   f"{100 * (COVERAGE_TARGET - cov):.1f} points")
+    else:
+        out.append(f"coverage {pct(cov)} (target ≥ 90 %) met")
+    for n in s.wrong_after_change():
+        out.append(f"{n} wrong in the {AFTER_CHANGE} brakes after the change"
+                   + (" (target ≤ 5 met)" if n <= AFTER_CHANGE_TARGET else
+                      f", target missed by {n - AFTER_CHANGE_TARGET}"))
+    return out
 
 
 def row(name: str, s: Score) -> str:
@@ -97,6 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--programs", default=",".join(PROGRAMS))
     ap.add_argument("--variants", action="store_true")
     ap.add_argument("--out", type=Path, default=None, help="write OUT/production.md")
+    ap.add_argument("--jobs", type=int, default=1, help="programs simulated in parallel")
     args = ap.parse_args(argv)
     names = [p for p in args.programs.split(",") if p]
     lines = [
@@ -108,10 +176,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "i-th program; the tests use other seeds). Each program is simulated "
         "(`roadfriction simulate --scenario NAME`), replayed through the daemon's frame path "
         "with the configuration its truth file names, and scored with `service/scoring.py`, "
-        "the same scoring `roadfriction replay LOG --truth TRUTH.json` prints.",
+        "the same scoring `roadfriction replay LOG --truth TRUTH.json` prints. The last row "
+        "replays the fourwheel drive once more with a ground-speed sensor without noise "
+        "(0.03 m/s RMS otherwise): the difference is the sensor's share of the errors.",
         "",
         "Definitions: *misclassified* = HIGH on a lubricated road (*dangerous*) or REDUCED/LOW "
-        "on a road that is not (wet keeps the HIGH promise, so both are accepted there), over "
+        "on a high-friction road, µmax ≥ 0.9 (wet, µmax 0.72-0.90, keeps the HIGH promise but "
+        "is not clearly high, so both are accepted there), over "
         f"the brakes with a verdict; *coverage* = brakes whose true demand reached "
         f"{COVERAGE_DEMAND} that got a verdict; *after change* = wrong verdicts in the "
         f"{AFTER_CHANGE} brakes after a change of tyre.",
@@ -124,15 +195,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     ]
     all_scores: dict[str, dict[str, Score]] = {}
     timing = []
-    for i, name in enumerate(names):
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futures = [pool.submit(run_program, name, args.maneuvers, args.seed + i, args.variants)
+                   for i, name in enumerate(names)]
+        results = [f.result() for f in futures]
+    for i, (name, (scores, sim_s, est_s)) in enumerate(zip(names, results, strict=True)):
         seed = args.seed + i
-        scores, sim_s, est_s = run_program(name, args.maneuvers, seed, args.variants)
         all_scores[name] = scores
         timing.append((name, seed, sim_s, est_s))
         lines.append(row(f"{name} (seed {seed})", scores["default"]))
         print(row(f"{name} (seed {seed})", scores["default"]), flush=True)
+    if "fourwheel" in names:
+        seed = args.seed + names.index("fourwheel")
+        quiet, _, _ = run_program("fourwheel", args.maneuvers, seed, False, quiet=True)
+        label = f"fourwheel (seed {seed}), ground speed without noise"
+        lines.append(row(label, quiet["default"]))
+        print(row(label, quiet["default"]), flush=True)
     lines += ["", "Targets: " + "; ".join(f"{k}: {v}" for k, v in TARGETS.items()
                                          if k in names) + ".", ""]
+    lines += ["### Against the targets", ""]
+    for name, scores in all_scores.items():
+        lines.append(f"- {name}: " + "; ".join(shortfalls(name, scores["default"])) + ".")
+    lines += ["", DESIGN]
     lines += ["## Verdicts by basis (tier)", "",
               "| program | ratio at 0.4: verdicts / wrong | light ratio at 0.25 | demand proof | "
               "friction limit |", "| --- | --- | --- | --- | --- |"]
