@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import argparse
 import platform
-from concurrent.futures import ProcessPoolExecutor
 import sys
 import time
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
