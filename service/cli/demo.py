@@ -203,8 +203,12 @@ class _LiveView:
         self.stream.flush()
 
     def summary(self) -> None:
-        dangerous = sum(1 for t, c in self.results if t.lubricated and c == "HIGH")
-        wrong = sum(1 for t, c in self.results
-                    if (t.lubricated and c == "HIGH") or (not t.lubricated and c != "HIGH"))
-        self._line(f"demo: {len(self.results)} brakes classified, {wrong} wrong, "
-                   f"{dangerous} dangerous (a lubricated road called HIGH)")
+        from service.scoring import is_wrong
+
+        # Scored as replay --truth scores (service/scoring.py): no verdict is not an error.
+        verdicts = [(t, c) for t, c in self.results if c != "NOT_AVAILABLE"]
+        dangerous = sum(1 for t, c in verdicts if t.lubricated and c == "HIGH")
+        wrong = sum(1 for t, c in verdicts if is_wrong(c.lower(), t.lubricated, t.mu_max))
+        none = len(self.results) - len(verdicts)
+        self._line(f"demo: {len(verdicts)} brakes classified ({none} without a verdict), "
+                   f"{wrong} wrong, {dangerous} dangerous (a lubricated road called HIGH)")

@@ -154,6 +154,15 @@ def summary_dict(pipe: Pipeline, res: ReplayResult) -> dict[str, Any]:
     for e in res.vehicle_events:
         classes[e["friction_class"]] = classes.get(e["friction_class"], 0) + 1
     implausible = sum(1 for e in res.vehicle_events if not e["plausible"])
+    # One line per kind of problem, with the first message of that kind.
+    firsts: dict[str, str] = {}
+    counts: dict[str, int] = {}
+    for e in res.vehicle_events:
+        if not e["plausible"] and e["problem"]:
+            kind = e["problem_kind"] or e["problem"]
+            firsts.setdefault(kind, e["problem"])
+            counts[kind] = counts.get(kind, 0) + 1
+    causes = {firsts[k]: counts[k] for k in firsts}
     changes = sum(1 for e in res.vehicle_events if e["tyre_change"])
     span = (res.last_t - res.first_t) if res.first_t is not None and res.last_t else 0.0
     return {
@@ -180,6 +189,7 @@ def summary_dict(pipe: Pipeline, res: ReplayResult) -> dict[str, Any]:
         "maneuver_classes": dict(sorted(classes.items())),
         "wheel_maneuvers": len(res.events),
         "implausible_maneuvers": implausible,
+        "implausible_causes": causes,
         "tyre_changes": changes,
         "published_frames": proc.stats.frames,
         "published_spontaneous": proc.stats.spontaneous,
@@ -217,6 +227,9 @@ def print_summary(s: dict[str, Any]) -> None:
     if s["implausible_maneuvers"] or s["tyre_changes"]:
         print(f"  implausible maneuvers {s['implausible_maneuvers']:,}; changes of tyre "
               f"detected {s['tyre_changes']:,}")
+    for cause, n in s["implausible_causes"].items():
+        print(f"roadfriction: warning: {n} maneuver(s) without a verdict, implausible inputs: "
+              f"{cause}", file=sys.stderr)
     print(f"  published {s['published_frames']:,} RoadFriction frames "
           f"({s['published_spontaneous']:,} on class change): "
           f"{_fmt_counts(s['published_classes'])}; qualifiers "

@@ -156,9 +156,16 @@ class Daemon:
         if record.tyre_change:
             log.warning("change of tyre detected: k* %.1f -> %.1f, calibration restarted",
                         record.k_star_before, record.k_star_after)
-        if not est.plausible and est.problem is not None and est.problem not in self._warned:
-            self._warned.add(est.problem)
-            log.warning("implausible maneuver, no verdict (NOT_WITHIN_SPEC): %s", est.problem)
+        if not est.plausible and est.problem is not None:
+            # Once per kind of problem (demand, slope, spread): the cause is the same brake
+            # after brake; later ones go to the debug log.
+            kind = getattr(est, "problem_kind", None) or est.problem
+            if kind not in self._warned:
+                self._warned.add(kind)
+                log.warning("implausible maneuver, no verdict (NOT_WITHIN_SPEC): %s",
+                            est.problem)
+            else:
+                log.debug("implausible maneuver: %s", est.problem)
 
     # -- signals -----------------------------------------------------------------------------
 
@@ -386,8 +393,13 @@ class Daemon:
         return (
             f"{self.bus.describe()}; frames {self.stats.frames}, accepted {d.accepted}, "
             f"dropped {dropped}; class {verdict.friction_class.name} ({q}); "
-            f"k* {verdict.k_star:.1f} ({verdict.k_star_source}); "
-            f"published {self.stats.published}, send drops {self.bus.stats.send_dropped}"
+            f"k* {verdict.k_star:.1f} ({verdict.k_star_source}"
+            + (f", {verdict.calibration_changes} tyre change"
+               f"{'s' if verdict.calibration_changes > 1 else ''} detected"
+               if verdict.calibration_changes else "")
+            + "); "
+            + ("implausible inputs (see log); " if verdict.implausible else "")
+            + f"published {self.stats.published}, send drops {self.bus.stats.send_dropped}"
             + (f"; state NOT SAVED ({self.stats.state_save_error})"
                if self.stats.state_save_error is not None else "")
         )

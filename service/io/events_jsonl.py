@@ -16,8 +16,8 @@ Vehicle objects: ``kind``, ``t_start``, ``t_end``, ``wheel`` (always null), ``wh
 the ratio), ``outliers`` (left out), ``friction_class``, ``basis`` (``ratio``/``light_ratio``/
 ``demand``/``limit``/null), ``mu_cut`` (tier of the ratio), ``ratio``, ``k``, ``k_ref`` (k* of
 that tier), ``friction_demand`` (vehicle demand), ``plausible``, ``problem`` (the likely cause
-when not plausible), ``unstable_wheels``, ``calibration_admitted``, ``k_star_before``,
-``k_star_after`` (main tier), ``tyre_change`` (the change detector restarted the reference),
+when not plausible), ``problem_kind`` (``demand``/``slope``/``spread``), ``unstable_wheels``,
+``calibration_admitted``, ``k_star_before``, ``k_star_after`` (main tier), ``tyre_change`` (the change detector restarted the reference),
 ``per_wheel`` (wheel → {k, k_ref, k_light, demand, unstable}), ``tiers`` (µcut → {ratio, k,
 k_ref}: the fused evidence of each tier, whatever the verdict's basis; null where no wheel had
 a fit), ``qualifier``, ``n_points``.
@@ -101,6 +101,7 @@ def vehicle_event_dict(record: VehicleRecord, qualifier: Qualifier) -> dict[str,
         "friction_demand": _num(e.demand),
         "plausible": e.plausible,
         "problem": e.problem,
+        "problem_kind": e.problem_kind,
         "unstable_wheels": [w.upper() for w in e.unstable_wheels],
         "calibration_admitted": record.calibration_admitted,
         "k_star_before": _num(record.k_star_before),
