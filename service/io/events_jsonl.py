@@ -17,10 +17,10 @@ the ratio), ``outliers`` (left out), ``friction_class``, ``basis`` (``ratio``/``
 ``demand``/``limit``/null), ``mu_cut`` (tier of the ratio), ``ratio``, ``k``, ``k_ref`` (k* of
 that tier), ``friction_demand`` (vehicle demand), ``plausible``, ``problem`` (the likely cause
 when not plausible), ``problem_kind`` (``demand``/``slope``/``spread``), ``unstable_wheels``,
-``calibration_admitted``, ``k_star_before``, ``k_star_after`` (main tier), ``tyre_change`` (the change detector restarted the reference),
-``per_wheel`` (wheel → {k, k_ref, k_light, demand, unstable}), ``tiers`` (µcut → {ratio, k,
-k_ref}: the fused evidence of each tier, whatever the verdict's basis; null where no wheel had
-a fit), ``qualifier``, ``n_points``.
+``calibration_admitted``, ``k_star_before``, ``k_star_after`` (main tier), ``tyre_change``
+(the change detector restarted the reference), ``per_wheel`` (wheel → {k, k_ref, k_light,
+demand, unstable}), ``tiers`` (µcut → {ratio, k, k_ref}: the fused evidence of each tier,
+whatever the verdict's basis; null where no wheel had a fit), ``qualifier``, ``n_points``.
 """
 
 from __future__ import annotations
