@@ -125,7 +125,7 @@ def real_calibration_payload(seed: int = 3) -> dict[str, Any]:
                               use_state=False, tap_cache_dir=Path(tmp))
         pipe.processor.process_all(frames)
     payload = pipe.processor.estimator.calibration_payload()
-    fill = len(payload["main"]["log_k"])
+    fill = len(payload["main"]["values"])
     if fill < config.estimator.calibration.buffer_maneuvers:
         raise RuntimeError(f"simulated drive did not fill the calibration buffer: {fill}")
     return payload
@@ -554,7 +554,7 @@ def main(argv: list[str] | None = None) -> int:
         payload = real_calibration_payload_lean()
     payload_s = time.monotonic() - t0
     print(f"payload: real calibration of {len(payload)} wheel(s), "
-          f"{len(payload['main']['log_k'])} buffered maneuvers "
+          f"{len(payload['main']['values'])} buffered maneuvers "
           f"(in {payload_s:.1f} s)", file=sys.stderr)
 
     def progress(n: int, res: CampaignResult) -> None:

@@ -113,6 +113,46 @@ def summary_table(summary: Mapping[str, Any]) -> list[str]:
     return _table(("item", "value"), ((str(k), format_value(v)) for k, v in summary.items()))
 
 
+def truth_section(score: Mapping[str, Any]) -> list[str]:
+    """``replay --truth``: the score against the simulator's truth (``service/scoring.py``)."""
+    rate = score.get("misclassified_rate")
+    cov = score.get("coverage")
+    lines = [
+        "## Against the truth",
+        "",
+        f"{score.get('maneuvers')} true maneuvers, {score.get('classified')} with a verdict; "
+        f"misclassified {score.get('misclassified')} "
+        f"({MISSING if rate is None else f'{100 * rate:.1f} %'}), dangerous (a lubricated road "
+        f"called HIGH) {score.get('dangerous')}, coverage (true demand ≥ 0.25 with a verdict) "
+        f"{MISSING if cov is None else f'{100 * cov:.1f} %'}; wrong after each change of tyre: "
+        f"{format_value(score.get('wrong_after_change') or MISSING)}.",
+        "",
+    ]
+    by_basis = score.get("by_basis") or {}
+    lines += _table(("basis", "verdicts", "wrong", "dangerous"),
+                    ((str(b), str(r["verdicts"]), str(r["wrong"]), str(r["dangerous"]))
+                     for b, r in by_basis.items())) if by_basis else ["No verdicts."]
+    lines.append("")
+    confusion = score.get("confusion") or {}
+    if confusion:
+        classes = ("high", "reduced", "low", "not_available")
+        lines += _table(("surface", *classes),
+                        ((str(surf), *(str(row.get(c, 0)) for c in classes))
+                         for surf, row in sorted(confusion.items())))
+        lines.append("")
+    rows = score.get("per_maneuver") or []
+    if rows:
+        lines += _table(
+            ("#", "surface", "µmax", "demand", "verdict", "basis", "ratio", "wrong"),
+            ((str(r["index"]), str(r["surface"]), f"{r['mu_max']:.2f}", f"{r['demand']:.2f}",
+              str(r["verdict"]), str(r["basis"] or MISSING),
+              MISSING if r["ratio"] is None else f"{r['ratio']:.3f}",
+              "DANGEROUS" if r["dangerous"] else ("yes" if r["wrong"] else ""))
+             for r in rows))
+        lines.append("")
+    return lines
+
+
 def maneuver_cell(event: Mapping[str, Any], key: str) -> str:
     """One maneuver table cell: numbers rounded for reading, ``–`` where there is no value."""
     value = event.get(key)
@@ -150,6 +190,8 @@ def render_index(
     wheels = ", ".join(w.upper() for w in recording.braked_wheels) or MISSING
     when = (f"Time axes are seconds relative to the first timestamp, {origin:.3f} s (log "
             "time)." if origin is not None else "The recording holds no timestamps.")
+    truth = summary.get("truth")
+    summary = {k: v for k, v in summary.items() if k != "truth"}
     lines = [
         f"# {title}",
         "",
@@ -161,6 +203,7 @@ def render_index(
         "",
         *summary_table(summary),
         "",
+        *(truth_section(truth) if isinstance(truth, Mapping) else []),
         f"## Maneuvers ({len(recording.maneuvers)})",
         "",
         "Times are log timestamps (s); demand is the largest |µ| reached while stable; "
