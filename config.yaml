@@ -30,7 +30,7 @@ estimator:
     reference_wheels: [rl, rr]   # free-rolling wheels giving ground speed; [] = separate input
     wheel_speed_lag_s: 0.005     # a wheel speed refers to this long before its frame (a separate
                                  # ground speed is advanced to that instant)
-    smoothing: true              # ground speed at the points' instant by a local quadratic fit
+    smoothing: false             # true: ground speed at the points' instant by a local quadratic fit
 
   braking:
     braked_wheels: [fl]          # the thesis brakes the front-left wheel only
@@ -75,7 +75,8 @@ estimator:
 
   calibration:
     mu_cal: 0.6                  # vehicle demand that proves a high-friction road
-    buffer_maneuvers: 10         # proven brakes k* is formed from (winsorised mean, drift line)
+    buffer_maneuvers: 20         # proven brakes k* is formed from (winsorised mean, drift line)
+    memory_maneuvers: 20.0       # a proven brake's weight falls to 1/e after this many brakes
     scatter_floor: 0.03          # smallest brake-to-brake scatter of log k assumed
     change_threshold: 6.0        # CUSUM alarm (scatters): a change of tyre restarts k*
     change_drift: 0.5

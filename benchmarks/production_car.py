@@ -67,8 +67,9 @@ DESIGN = """## How the vehicle verdict is formed, and why
   brakes; it says REDUCED at or below 0.90 and never HIGH by default (with a HIGH line at
   0.94 lubricated light brakes were called HIGH on the four-wheel drives).
 - **Ground speed**: a held ground-speed value is advanced by a·age to the wheel speeds'
-  instant (this removed a −7 % bias of k on four-wheel brakes) and smoothed by a local
-  quadratic fit at the points' instant.
+  instant (this removed a −7 % bias of k on four-wheel brakes). Smoothing it by a local
+  quadratic fit at the points' instant is available but off: it added bias and no precision
+  (row "speed smoothing on" below).
 """
 TARGETS = {
     "thesis": "≤ 5 %, 0 dangerous, coverage ≥ 90 %",
@@ -81,8 +82,8 @@ VARIANTS: dict[str, tuple[str, dict[str, dict[str, Any]]]] = {
     "light tier off": ("brakes below µcut 0.4 get no verdict",
                        {"maneuver": {"light_mu_cut": None}}),
     "change detector off": ("no CUSUM restart", {"calibration": {"change_threshold": 100.0}}),
-    "no speed smoothing": ("ground speed interpolated, not fitted",
-                           {"velocity": {"smoothing": False}}),
+    "speed smoothing on": ("ground speed fitted by a local quadratic, not interpolated",
+                           {"velocity": {"smoothing": True}}),
     "k* from 1 brake": ("buffer of one proven brake (no robust pooling)",
                         {"calibration": {"buffer_maneuvers": 1}}),
     "no outlier rejection": ("every wheel in the weighted mean",
@@ -205,17 +206,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         timing.append((name, seed, sim_s, est_s))
         lines.append(row(f"{name} (seed {seed})", scores["default"]))
         print(row(f"{name} (seed {seed})", scores["default"]), flush=True)
+    quiet_score: Score | None = None
     if "fourwheel" in names:
         seed = args.seed + names.index("fourwheel")
         quiet, _, _ = run_program("fourwheel", args.maneuvers, seed, False, quiet=True)
+        quiet_score = quiet["default"]
         label = f"fourwheel (seed {seed}), ground speed without noise"
-        lines.append(row(label, quiet["default"]))
-        print(row(label, quiet["default"]), flush=True)
+        lines.append(row(label, quiet_score))
+        print(row(label, quiet_score), flush=True)
     lines += ["", "Targets: " + "; ".join(f"{k}: {v}" for k, v in TARGETS.items()
                                          if k in names) + ".", ""]
     lines += ["### Against the targets", ""]
     for name, scores in all_scores.items():
         lines.append(f"- {name}: " + "; ".join(shortfalls(name, scores["default"])) + ".")
+    if quiet_score is not None:
+        lines += ["", (
+            "The four-wheel programs take their ground speed from a sensor with 0.03 m/s of "
+            "noise (a radar or GNSS-Doppler speed). Slip divides a difference of speeds by the "
+            "speed, so that noise enters every wheel's slip alike and no fusion across wheels "
+            "can average it out: it is a 3-4 % error of k per brake at 25 m/s and more at low "
+            "speed, against a 6 % margin between a dry road's k and the 94 % line. The same "
+            "fourwheel drive with a noiseless sensor is misclassified "
+            f"{pct(quiet_score.error_rate)} ({quiet_score.dangerous} dangerous): most of the "
+            "remaining gap is the sensor's. "
+            "The next step is the ground speed from the car's own accelerometer and wheels "
+            "(docs/roadmap.md)."
+        )]
     lines += ["", DESIGN]
     lines += ["## Verdicts by basis (tier)", "",
               "| program | ratio at 0.4: verdicts / wrong | light ratio at 0.25 | demand proof | "

@@ -110,9 +110,12 @@ class VelocityConfig(_Model):
     """How long before its frame's timestamp a wheel-speed value was measured (a speed
     averaged over a 10 ms report period refers to its middle, 5 ms back). A separate ground
     speed is advanced to that instant; reference wheels share it and need no correction."""
-    smoothing: bool = True
+    smoothing: bool = False
     """Smooth the ground speed at the points' instant with a quadratic least-squares fit over
-    the samples around it (:mod:`service.core.smoothing`); off: linear interpolation only."""
+    the samples around it (:mod:`service.core.smoothing`); off (default): linear
+    interpolation. Off because the regression already averages the noise over the brake: on
+    the simulated four-wheel drives smoothing only added bias (18.8 % misclassified with it,
+    12.7 % without, ``docs/results/production.md``)."""
 
 
 class BrakingConfig(_Model):
@@ -238,8 +241,11 @@ class CalibrationConfig(_Model):
     """Self-calibration of k* from maneuvers that prove a high-friction road (section 5.5.3)."""
 
     mu_cal: Annotated[float, Field(gt=0.1, lt=2, allow_inf_nan=False)] = 0.6
-    buffer_maneuvers: Annotated[int, Field(ge=1, le=1000)] = 10
+    buffer_maneuvers: Annotated[int, Field(ge=1, le=1000)] = 20
     """Demand-proven maneuvers whose k the reference k* is formed from."""
+    memory_maneuvers: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)] | None = 20.0
+    """Age (in brakes) at which a buffered brake's weight in k* has fallen to 1/e; ``null``:
+    every buffered brake counts alike."""
     scatter_floor: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False)] = 0.03
     """Smallest maneuver-to-maneuver scatter of log k assumed (the robust scale's floor)."""
     change_threshold: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 6.0

@@ -248,12 +248,12 @@ class FrictionEstimator:
         wheels = [ch.wheel for ch in self.channels]
         self.reference = TierReference(
             cal.buffer_maneuvers, config.classifier.k_star_factory, cal.scatter_floor,
-            cal.change_threshold, cal.change_drift,
+            cal.change_threshold, cal.change_drift, cal.memory_maneuvers,
         )
         """k* at the main µcut (vehicle scale)."""
         self.light_reference = TierReference(
             cal.buffer_maneuvers, config.classifier.k_star_factory, cal.scatter_floor,
-            cal.change_threshold, cal.change_drift,
+            cal.change_threshold, cal.change_drift, cal.memory_maneuvers,
         )
         """k* at the light tier's µcut."""
         top = max(ch.share for ch in self.channels) if self.channels else 0.0
@@ -579,8 +579,12 @@ class FrictionEstimator:
         # The light tier has no thesis value to start from (k at 0.25 sits above k at 0.4 by
         # the secant effect): it gives verdicts only once proven brakes have calibrated it.
         light_ready = self.light_reference.reference.n_maneuvers >= LIGHT_MIN_CALIBRATION
+        # While a proven brake has put k* in doubt (a change of tyre not yet confirmed), the
+        # ratios are against a reference that may be wrong: only demand and limit verdicts.
+        doubt = self.reference.in_doubt
         est = classify_vehicle(
-            results, demand, main, light if light_ready else None, k_main, k_light,
+            results, demand, None if doubt else main,
+            None if doubt or not light_ready else light, k_main, k_light,
             cfg.maneuver.mu_cut, self._light_cut, abs_reported, cfg.classifier,
         )
         if est.friction_class is not FrictionClass.NOT_AVAILABLE or not est.plausible:

@@ -23,13 +23,14 @@ on the simulator (``docs/results/production.md``):
   brakes (about thirty brakes) back: on the thesis's drift drive (slope halving over 100
   brakes) that lag was 6 %, the whole 94 % margin. Each value is stored with the brake count at
   which it was measured; from five values on, a line through them (winsorised values,
-  Theil-Sen slope) is fitted, and when its slope is significant (|b| > 1.5·se) a brake is
+  Theil-Sen slope) is fitted, and when its slope is significant (|b| > 3·se) a brake is
   classified against the line's value at its own brake count (:meth:`TierReference.k_star_at`)
   instead of the mean, the correction capped at ±``TREND_CAP`` and extrapolated
   ``TREND_HORIZON`` brakes at most. A steady tyre rarely has a significant slope, so it mostly
-  keeps the mean. Chosen on three drives per program (seeds 211-213, 100 brakes; the results
-  page uses others): drift 44 % misclassified with the plain mean, 9.3 % with the line; the
-  thesis program 2.0 % → 3.3 %, mixed 4.3 % → 5.5 % (the price of following a drift).
+  keeps the mean; the mean itself weighs brakes by e^(−age/memory), memory 20 brakes, over a
+  buffer of 20. Chosen on three drives per program (seeds 211-213, 100 brakes; the results
+  page uses others): drift 42.7 % misclassified with the plain mean of 10, 5.0 % with
+  memory and line; thesis 2.0 % → 2.7 %, mixed 4.5 % → 5.4 %, fourwheel 10.8 % → 9.4 %.
 - **Axles differ.** Brake share, load-dependent rolling radius and tyres give each wheel its
   own k. Each wheel i carries a log factor bᵢ against the vehicle scale, learned from every
   plausible maneuver in which two or more wheels gave a trusted k (the ratio between wheels on
@@ -57,7 +58,7 @@ CONFIRM = 2
 """Consecutive outlying proven brakes on one side that confirm a change of tyre."""
 TREND_MIN = 5
 """Values needed before a drift of k with tyre use is estimated."""
-TREND_T = 1.5
+TREND_T = 3.0
 """A drift is used only when its slope exceeds this many standard errors."""
 TREND_CAP = 0.2
 """Largest correction (log, ≈ 20 %) the drift may make to the mean."""
@@ -106,6 +107,8 @@ class TierReference:
         k_factory: the reference before any proven brake, µ per unit slip.
         scatter_floor: smallest relative scatter assumed.
         change_threshold, change_drift: the CUSUM's alarm level and allowance, in scatters.
+        memory: e-folding age of a buffered brake's weight in the mean, in brakes
+            (``None``: all alike).
     """
 
     def __init__(
@@ -115,6 +118,7 @@ class TierReference:
         scatter_floor: float = 0.03,
         change_threshold: float = 6.0,
         change_drift: float = 0.5,
+        memory: float | None = None,
     ) -> None:
         if capacity < 1:
             raise ValueError("capacity must be at least 1")
@@ -125,6 +129,7 @@ class TierReference:
         self._floor = scatter_floor
         self._threshold = change_threshold
         self._drift = change_drift
+        self._memory = memory
         self._values: deque[float] = deque(maxlen=capacity)
         self._at: deque[float] = deque(maxlen=capacity)
         """Brake count at which each value was measured (tyre use)."""
@@ -158,6 +163,14 @@ class TierReference:
     def values(self) -> tuple[float, ...]:
         """The buffered log k, oldest first."""
         return tuple(self._values)
+
+    @property
+    def in_doubt(self) -> bool:
+        """A brake proven above the HIGH bound disagreed with k* by more than ``OUTLIER_Z``
+        scatters and no later proven brake has settled it yet: the reference may belong to a
+        tyre that is no longer on the car, and ratio verdicts against it are withheld."""
+        return any(c > 0.0 for _, _, c in self._run_neg) or any(
+            c > 0.0 for _, _, c in self._run_pos)
 
     @property
     def newest_at(self) -> float | None:
@@ -239,6 +252,11 @@ class TierReference:
         lo, hi = centre - WINSOR * scale, centre + WINSOR * scale
         clipped = [min(max(v, lo), hi) for v in pool]
         mean = sum(clipped) / len(pool)
+        if self._memory is not None and n >= PRIOR_UNTIL:
+            # Recent brakes weigh more (memory in brakes): a wearing tyre's old k fades.
+            newest = self._at[-1]
+            w = [math.exp(-(newest - a) / self._memory) for a in self._at]
+            mean = sum(wi * v for wi, v in zip(w, clipped[:n], strict=True)) / sum(w)
         self._trend = None
         if n >= TREND_MIN:
             self._trend = self._fit_drift(clipped[:n], mean)
