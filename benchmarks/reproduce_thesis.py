@@ -257,7 +257,11 @@ class Outcome:
 
     @property
     def cls(self) -> str:
-        """Most cautious class over the braked wheels (the vehicle verdict it leads to)."""
+        """The vehicle verdict: the fused vehicle event's class (the most cautious wheel's for
+        runs without vehicle events)."""
+        vehicle = [ev for ev in self.events if ev.get("kind") == "vehicle"]
+        if vehicle:
+            return str(vehicle[0]["friction_class"])
         best = "not_available"
         for ev in self.events:
             c = str(ev["friction_class"])
@@ -355,7 +359,8 @@ def score(outcomes: Sequence[Outcome], spurious: int = 0) -> Scores:
                 cautious += 1
                 if o.truth.surface == "wet":
                     wet_reduced += 1
-        if o.truth.lubricated and any(e["calibration_admitted"] for e in o.events):
+        if o.truth.lubricated and any(e["calibration_admitted"] for e in o.events
+                                      if e.get("kind") == "vehicle"):
             admitted_lub += 1
             admitted_abs += o.truth.locked
     return Scores(len(outcomes), classified, errors, dangerous, cautious, wet_reduced,
@@ -363,7 +368,7 @@ def score(outcomes: Sequence[Outcome], spurious: int = 0) -> Scores:
 
 
 def score_run(drive: Drive, run: EstimatorRun) -> tuple[list[Outcome], Scores]:
-    outcomes, spurious = match(drive.truth, run.events)
+    outcomes, spurious = match(drive.truth, [*run.events, *run.vehicle_events])
     return outcomes, score(outcomes, spurious)
 
 
@@ -810,7 +815,7 @@ def score_lines(s: Scores, label: str) -> list[str]:
 
 def wheel_lines(outcomes: Sequence[Outcome]) -> list[str]:
     """Per braked wheel on the not-lubricated roads: how its own verdicts went."""
-    wheels = sorted({str(e["wheel"]) for o in outcomes for e in o.events},
+    wheels = sorted({str(e["wheel"]) for o in outcomes for e in o.events if e["wheel"]},
                     key=lambda w: ("FL", "FR", "RL", "RR").index(w))
     lines = [
         "| wheel | not-lubricated maneuvers it classified | of them REDUCED | median k_0.4 / "
@@ -1125,7 +1130,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     lag_ratio = [o.k_ref / o.truth.k_true["0.4"] for o in half
                  if o.k_ref is not None and "0.4" in o.truth.k_true]
     lag_med = float(np.median(lag_ratio)) if lag_ratio else None
-    admitted = sum(1 for o in d_cal if any(e["calibration_admitted"] for e in o.events))
+    admitted = sum(1 for o in d_cal if any(e["calibration_admitted"] for e in o.events
+                                           if e.get("kind") == "vehicle"))
     span = ecfg.calibration.buffer_maneuvers * len(d_cal) / max(1, admitted)
     lines += [
         "",

@@ -815,7 +815,7 @@ def test_a_slow_state_write_does_not_hold_up_the_cyclic_frames(
     home.mkdir()
     written: list[float] = []
 
-    def slow_write_state(path: Path, payload: dict[str, Any]) -> None:
+    def slow_write_state(path: Path, payload: dict[str, Any], **kwargs: Any) -> None:
         time.sleep(0.6)
         written.append(time.monotonic())
 
