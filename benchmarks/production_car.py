@@ -123,7 +123,27 @@ def run_program(name: str, n: int, seed: int, variants: bool, quiet: bool = Fals
     for key, cfg in configs:
         run = rt.run_pipeline(drive, cfg, cfg_path)
         scores[key] = score(truth, run.vehicle_events)
+        if key == "default" and variants:
+            scores[MOST_CAUTIOUS] = score(truth, most_cautious(run.events, run.vehicle_events))
     return scores, sim_s, time.perf_counter() - t1
+
+
+MOST_CAUTIOUS = "most cautious wheel"
+CAUTION = {"not_available": 0, "high": 1, "reduced": 2, "low": 3}
+
+
+def most_cautious(wheel_events: Sequence[dict[str, Any]],
+                  vehicle_events: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The earlier rule on the same run: each vehicle maneuver gets the most cautious class of
+    its wheels' own verdicts (each wheel against its own reference k*ᵢ)."""
+    out = []
+    for v in vehicle_events:
+        mine = [e for e in wheel_events
+                if v["t_start"] - 1e-6 <= e["t_start"] and e["t_end"] <= v["t_end"] + 1e-6]
+        cls = max((str(e["friction_class"]) for e in mine), key=lambda c: CAUTION.get(c, 0),
+                  default="not_available")
+        out.append({**v, "friction_class": cls})
+    return out
 
 
 def shortfalls(name: str, s: Score) -> list[str]:
@@ -259,8 +279,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                   "Same frames, one setting changed (misclassified / dangerous / coverage):", "",
                   "| variant | what | " + " | ".join(all_scores) + " |",
                   "| --- | --- | " + " | ".join("---" for _ in all_scores) + " |"]
-        for key in ["default", *VARIANTS]:
-            what = "as shipped" if key == "default" else VARIANTS[key][0]
+        for key in ["default", MOST_CAUTIOUS, *VARIANTS]:
+            what = ("as shipped" if key == "default" else
+                    "the earlier rule: the most cautious wheel's own verdict decides"
+                    if key == MOST_CAUTIOUS else VARIANTS[key][0])
             cells = []
             for scores in all_scores.values():
                 s = scores[key]
