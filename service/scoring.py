@@ -1,7 +1,9 @@
 """Scoring vehicle events against the simulator's truth (``replay --truth TRUTH.json``).
 
 Pure functions over the events' and the truth file's JSON objects. Each true maneuver gets the
-vehicle event that overlaps it most in time (an event overlapping no maneuver is *spurious*).
+vehicle event that overlaps it most in time (an event overlapping no maneuver is *spurious*;
+further events of one maneuver are counted as *split*, and on a lubricated road a HIGH in any
+of them makes the maneuver HIGH).
 A verdict is wrong when it is HIGH on a lubricated road (*dangerous*: the frame promised grip
 that is not there) or REDUCED/LOW on a high-friction road, µmax ≥ ``HIGH_FRICTION``
 (*cautious*). Wet road (µmax 0.72-0.90) keeps the HIGH promise but is not clearly high, so
@@ -51,6 +53,8 @@ class Score:
 
     maneuvers: list[ScoredManeuver] = field(default_factory=list)
     spurious: int = 0
+    split: int = 0
+    """Events beyond the first assigned to one maneuver (a maneuver the estimator split)."""
 
     @property
     def n(self) -> int:
@@ -126,6 +130,7 @@ class Score:
             "dangerous": self.dangerous,
             "coverage": None if cov is None else round(cov, 4),
             "spurious_events": self.spurious,
+            "split_events": self.split,
             "wrong_after_change": self.wrong_after_change(),
             "by_basis": {k: {"verdicts": a, "wrong": b, "dangerous": c}
                          for k, (a, b, c) in self.by_basis().items()},
@@ -155,6 +160,8 @@ def score(truth: Sequence[Mapping[str, Any]], events: Iterable[Mapping[str, Any]
     ``demand_reached``, optional ``tyre_set``), both ordered by time."""
     assigned: list[Mapping[str, Any] | None] = [None] * len(truth)
     overlap_of = [0.0] * len(truth)
+    any_high = [False] * len(truth)
+    extra = 0
     spurious = 0
     starts = [float(t["t_start"]) for t in truth]
     for ev in events:
@@ -170,13 +177,20 @@ def score(truth: Sequence[Mapping[str, Any]], events: Iterable[Mapping[str, Any]
                 best, best_overlap = j, ov
         if best < 0:
             spurious += 1
-        elif best_overlap > overlap_of[best]:
+            continue
+        if assigned[best] is not None:
+            extra += 1  # a maneuver split in two: the larger part is its verdict
+        if ev.get("friction_class") == "high":
+            any_high[best] = True
+        if best_overlap > overlap_of[best]:
             assigned[best] = ev
             overlap_of[best] = best_overlap
-    result = Score(spurious=spurious)
-    for t, match in zip(truth, assigned, strict=True):
+    result = Score(spurious=spurious, split=extra)
+    for t, match, high in zip(truth, assigned, any_high, strict=True):
         verdict = str(match["friction_class"]) if match is not None else "not_available"
         lubricated = bool(t["lubricated"])
+        if lubricated and high:
+            verdict = "high"  # any part of a split maneuver that promised grip counts
         wrong = is_wrong(verdict, lubricated, float(t["mu_max"]))
         result.maneuvers.append(ScoredManeuver(
             index=int(t.get("index", len(result.maneuvers))),

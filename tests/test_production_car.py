@@ -65,11 +65,19 @@ def test_a_single_outlier_wheel_does_not_decide() -> None:
     assert est.friction_class is FrictionClass.HIGH and est.basis == "ratio"
 
 
-def test_fusion_weights_wheels_by_fit_precision() -> None:
-    precise, loose = _ratio("fl", 1.0, weight=9.0), _ratio("fr", 0.9, weight=1.0)
-    fused = fuse([precise, loose], 0.5, {})
+def test_fusion_weights_wheels_by_fit_precision_but_no_wheel_outweighs_the_rest() -> None:
+    a, b, c = _ratio("fl", 1.0, weight=1.5), _ratio("fr", 0.95, 1.0), _ratio("rl", 0.95, 1.0)
+    fused = fuse([a, b, c], 0.5, {})
     assert fused is not None
-    assert fused.ratio == pytest.approx(math.exp(0.1 * math.log(0.9)))
+    assert fused.ratio == pytest.approx(math.exp(2.0 / 3.5 * math.log(0.95)))
+    # A very tight wheel is capped at half the weight: it cannot decide alone.
+    tight = _ratio("fl", 1.15, weight=2500.0)
+    others = [_ratio(w, 0.85, weight=345.0) for w in ("fr", "rl", "rr")]
+    fused = fuse([tight, *others], 0.12, {})
+    assert fused is not None and fused.outliers == ("fl",)
+    fused = fuse([tight, *others], 1.0, {})
+    assert fused is not None
+    assert fused.ratio == pytest.approx(math.exp(0.5 * math.log(1.15) + 0.5 * math.log(0.85)))
 
 
 def test_wheels_disagreeing_far_beyond_scatter_give_no_verdict() -> None:
@@ -161,6 +169,27 @@ def test_reference_follows_a_wearing_tyre_without_the_lag_of_a_mean() -> None:
     assert steady.k_star == pytest.approx(30.0, rel=0.005)
 
 
+def test_the_drift_line_with_memory_is_not_biased_by_it() -> None:
+    for rate in (0.002, 0.005):
+        ref = TierReference(20, 30.0, memory=20.0)
+        truth = 30.0
+        for i in range(0, 120, 3):
+            truth = 30.0 * math.exp(-rate * i)
+            ref.add(truth, at=float(i))
+        assert ref.k_star == pytest.approx(truth, rel=0.01), rate
+
+
+def test_a_noisy_certain_brake_and_a_soapy_one_do_not_restart_the_reference() -> None:
+    ref = TierReference(20, 36.0)
+    for i in range(12):
+        ref.add(36.0 * (1.0 + 0.005 * ((-1) ** i)))
+    ref.add(36.0 * 0.89, certain=True)  # a noisy dry brake, 11 % low
+    assert ref.in_doubt
+    ref.add(31.0)  # a soapy brake that reached µcal
+    assert ref.changes == 0
+    assert ref.k_star == pytest.approx(36.0, rel=0.02)
+
+
 def test_reference_round_trips_and_rejects_garbage() -> None:
     ref = TierReference(5, 30.0)
     for k in (28.0, 29.0, 30.0, 22.0):
@@ -188,6 +217,21 @@ def test_wheel_factors_learn_a_softer_rear_axle() -> None:
 
 
 # -- state migration ----------------------------------------------------------------------------
+
+
+def test_a_payload_without_a_brake_count_keeps_counting_from_its_newest_brake() -> None:
+    cfg = EstimatorConfig()
+    taps = [1.0 / 20 * ((19 - i) - 9.5) / 33.25 for i in range(40)]
+    est = FrictionEstimator(cfg, taps=taps)
+    for i in range(8):
+        est.reference.add(30.0, at=20_000.0 + i)
+    payload = est.calibration_payload()
+    del payload["maneuvers"]
+    other = FrictionEstimator(cfg, taps=taps)
+    assert other.restore_calibration(payload) == ["no maneuver count stored"]
+    assert other._maneuver_count >= 20_007
+    other.reference.add(30.0, at=other._maneuver_count + 1)  # no overflow, no wrong weights
+    assert other.reference.k_star == pytest.approx(30.0)
 
 
 def test_format_1_state_is_migrated() -> None:
@@ -269,3 +313,29 @@ def test_replay_truth_scores_through_the_cli(tmp_path: Path) -> None:
                           "--truth", str(bad), "--no-progress"], cwd=REPO, capture_output=True,
                          text=True)
     assert res.returncode == 65 and "not a truth file" in res.stderr
+
+
+def test_scoring_counts_a_high_in_any_part_of_a_split_lubricated_maneuver() -> None:
+    truth = [{"t_start": 0.0, "t_end": 3.0, "surface": "soapy", "lubricated": True,
+              "mu_max": 0.5, "demand_reached": 0.4}]
+    events = [
+        {"kind": "vehicle", "t_start": 0.0, "t_end": 1.0, "friction_class": "high"},
+        {"kind": "vehicle", "t_start": 1.2, "t_end": 3.2, "friction_class": "not_available"},
+    ]
+    s = score(truth, events)
+    assert s.dangerous == 1 and s.split == 1 and s.spurious == 0
+
+
+def test_a_withheld_ratio_still_counts_for_plausibility() -> None:
+    # While k* is in doubt the ratio verdict is withheld, but wheels 87 % apart are still
+    # implausible (and so never calibrate).
+    cfg = ClassifierConfig()
+    fused = fuse([_ratio("fl", 1.0), _ratio("fr", 16.0 / 30.0)], cfg.outlier_tolerance, {})
+    results = [_result("fl", 30.0), _result("fr", 16.0)]
+    est = classify_vehicle(results, 0.65, fused, None, 30.0, 30.0, 0.4, 0.25, False, cfg,
+                           use_main=False)
+    assert not est.plausible and est.problem_kind == "spread"
+    ok = classify_vehicle([_result("fl", 30.0), _result("fr", 30.0)], 0.45,
+                          fuse([_ratio("fl", 1.0), _ratio("fr", 1.0)], 0.12, {}), None, 30.0,
+                          30.0, 0.4, 0.25, False, cfg, use_main=False)
+    assert ok.plausible and ok.friction_class is FrictionClass.NOT_AVAILABLE

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 from service.config import WHEELS, EstimatorConfig, Wheel
@@ -381,8 +381,10 @@ class FrictionEstimator:
             v = velocity_mps
             if velocity_t_s is not None:
                 age = t_s - velocity_t_s
-                if 0.0 <= age <= self._max_gap:
-                    v_age = age - self._wheel_lag
+                if age >= 0.0:
+                    # A speed older than max_gap_s is still fresh by its message's timeout:
+                    # advance it by at most max_gap_s rather than not at all (a step).
+                    v_age = min(age, self._max_gap) - self._wheel_lag
         if not (v >= 0.0 and v < MAX_SPEED_MPS):  # rejects NaN as well
             self._reject(t_s, "bad_velocity")
             return None
@@ -538,7 +540,8 @@ class FrictionEstimator:
         """One wheel's maneuver ended: classify it against its own reference (for display)
         and keep it for the vehicle maneuver it belongs to."""
         ch.last_result = result
-        k_ref = self.reference.k_star * self.factors.factor(ch.wheel)
+        k_ref = self.reference.k_star_at(self._maneuver_count + 1) * self.factors.factor(
+            ch.wheel)
         estimate = classify_maneuver(result, k_ref, self.config.classifier)
         self._group.append(result)
         self._group_refs[ch.wheel] = k_ref
@@ -551,8 +554,17 @@ class FrictionEstimator:
         by_wheel: dict[Wheel, ManeuverResult] = {}
         for r in self._group:
             old = by_wheel.get(r.wheel)
-            if old is None or r.n_points > old.n_points:
+            if old is None:
                 by_wheel[r.wheel] = r
+                continue
+            # A wheel that released and braked again: one part, the fuller fit, and the
+            # instability or demand of either part.
+            full = r if r.n_points > old.n_points else old
+            by_wheel[r.wheel] = replace(
+                full, t_start=min(r.t_start, old.t_start), t_end=max(r.t_end, old.t_end),
+                demand=max(r.demand, old.demand), unstable=r.unstable or old.unstable,
+                n_points=r.n_points + old.n_points,
+            )
         results = list(by_wheel.values())
         abs_reported = self._group_abs
         demand = self._group_demand
@@ -583,9 +595,9 @@ class FrictionEstimator:
         # ratios are against a reference that may be wrong: only demand and limit verdicts.
         doubt = self.reference.in_doubt
         est = classify_vehicle(
-            results, demand, None if doubt else main,
-            None if doubt or not light_ready else light, k_main, k_light,
-            cfg.maneuver.mu_cut, self._light_cut, abs_reported, cfg.classifier,
+            results, demand, main, light, k_main, k_light, cfg.maneuver.mu_cut,
+            self._light_cut, abs_reported, cfg.classifier,
+            use_main=not doubt, use_light=not doubt and light_ready,
         )
         if est.friction_class is not FrictionClass.NOT_AVAILABLE or not est.plausible:
             self._last_vehicle = est
@@ -649,6 +661,8 @@ class FrictionEstimator:
         implausible = fresh and last is not None and not last.plausible
         best = last if fresh and not implausible else None
         reference = self.reference.reference
+        if best is not None and best.basis == "light_ratio":
+            reference = self.light_reference.reference
         k_star = best.k_star if best is not None else reference.k_star
         return Verdict(
             t_s=now,
@@ -715,9 +729,12 @@ class FrictionEstimator:
             return [f"calibration format {payload.get('calibration_format')!r} is not "
                     f"{CALIBRATION_FORMAT}; starting from the factory k*"]
         warnings = []
-        count = payload.get("maneuvers", 0)
-        if isinstance(count, int) and not isinstance(count, bool) and 0 <= count < 10**12:
-            self._maneuver_count = count
+        count = payload.get("maneuvers")
+        if count is None:
+            warnings.append("no maneuver count stored")
+        elif (isinstance(count, int | float) and not isinstance(count, bool)
+              and math.isfinite(count) and count == int(count) and 0 <= count < 10**12):
+            self._maneuver_count = int(count)
         else:
             warnings.append(f"maneuver count {count!r} is malformed")
         parts: list[tuple[str, TierReference | WheelFactors]] = [
@@ -733,6 +750,11 @@ class FrictionEstimator:
                 part.load_json_dict(data)
             except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
                 warnings.append(f"{key} calibration is malformed ({exc})")
+        # Brake counts only grow: never behind the newest stored brake.
+        for ref in (self.reference, self.light_reference):
+            newest = ref.newest_at
+            if newest is not None and newest > self._maneuver_count:
+                self._maneuver_count = math.ceil(newest)
         return warnings
 
     def _migrate_format_1(self, payload: dict[str, Any]) -> list[str]:

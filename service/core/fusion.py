@@ -6,8 +6,9 @@ the dry brakes were called REDUCED that way. Here, per µcut tier (the main µcu
 tier), each wheel i with a trusted fit gives a ratio rᵢ = kᵢ / k*ᵢ against its own reference
 (k*ᵢ = k*·e^{bᵢ}, :mod:`service.core.reference`). The vehicle ratio is
 
-    log R = Σ wᵢ·log rᵢ / Σ wᵢ over the wheels within ``outlier_tolerance`` of the weighted
-    median of log rᵢ,   wᵢ = 1 / (seᵢ² + FLOOR²),
+    log R = Σ wᵢ·log rᵢ / Σ wᵢ over the wheels within ``outlier_tolerance`` of the median of
+    log rᵢ (all wheels when no majority is within it),   wᵢ = 1 / (seᵢ² + FLOOR²), no wheel
+    above half the weight,
 
 seᵢ the fit's relative standard error (residuals and covariance of the RLS fit, which grows
 with fewer points and a smaller µ span). The median makes one wheel's outlier unable to decide;
@@ -49,6 +50,8 @@ from service.core.rls import SlopeEstimate
 
 RATIO = "ratio"
 LIGHT_RATIO = "light_ratio"
+MAX_SHARE = 0.5
+"""Largest share of the weight one wheel may carry in the vehicle's mean (with others)."""
 FLOOR = 0.02
 """Relative error common to all wheels of one maneuver (ground speed, load model): the floor of
 every wheel's weight."""
@@ -131,31 +134,34 @@ def wheel_ratios(
     return out
 
 
-def _weighted_median(items: Sequence[WheelRatio]) -> float:
-    ordered = sorted(items, key=lambda r: r.log_ratio)
-    half = 0.5 * sum(r.weight for r in ordered)
-    acc = 0.0
-    for r in ordered:
-        acc += r.weight
-        if acc >= half:
-            return r.log_ratio
-    return ordered[-1].log_ratio
+def _median(items: Sequence[WheelRatio]) -> float:
+    xs = sorted(r.log_ratio for r in items)
+    mid = len(xs) // 2
+    return xs[mid] if len(xs) % 2 else 0.5 * (xs[mid - 1] + xs[mid])
 
 
 def fuse(ratios: Sequence[WheelRatio], tolerance: float, n_points: Mapping[Wheel, int]
          ) -> FusedRatio | None:
-    """The weighted mean of log rᵢ over the wheels within ``tolerance`` of the weighted median
-    (``None`` without any wheel)."""
+    """The weighted mean of log rᵢ over the wheels within ``tolerance`` of their median
+    (``None`` without any wheel). The median is unweighted, so that one wheel with a very tight
+    fit cannot make itself the centre and the others outliers; in the mean no wheel carries
+    more than ``MAX_SHARE`` of the weight when others are present."""
     if not ratios:
         return None
-    median = _weighted_median(ratios)
+    median = _median(ratios)
     used = [r for r in ratios if abs(r.log_ratio - median) <= tolerance]
     if 2 * len(used) <= len(ratios):
         # No majority agrees (two axles apart, say): nothing marks one wheel as the outlier.
         used = list(ratios)
     outliers = tuple(r.wheel for r in ratios if r not in used)
-    total = sum(r.weight for r in used)
-    log_r = sum(r.weight * r.log_ratio for r in used) / total
+    weights = [r.weight for r in used]
+    if len(used) > 1:
+        # Cap each wheel's share: w ≤ MAX_SHARE/(1 − MAX_SHARE) × (sum of the others).
+        total0 = sum(weights)
+        limit = MAX_SHARE / (1.0 - MAX_SHARE)
+        weights = [min(w, limit * (total0 - w)) for w in weights]
+    total = sum(weights)
+    log_r = sum(w * r.log_ratio for w, r in zip(weights, used, strict=True)) / total
     spread = max(r.log_ratio for r in used) - min(r.log_ratio for r in used)
     return FusedRatio(
         math.exp(log_r), tuple(r.wheel for r in used), outliers, spread,
@@ -226,8 +232,13 @@ def classify_vehicle(
     light_mu_cut: float | None,
     abs_reported: bool,
     cfg: ClassifierConfig,
+    use_main: bool = True,
+    use_light: bool = True,
 ) -> VehicleEstimate:
-    """Apply the rules of the module docstring to one maneuver's wheel results."""
+    """Apply the rules of the module docstring to one maneuver's wheel results.
+
+    ``use_main``/``use_light`` withhold a tier's ratio verdict (its reference is in doubt or
+    not calibrated yet) while its evidence still counts for the plausibility check."""
     t_start = min(r.t_start for r in results)
     t_end = max(r.t_end for r in results)
     unstable = tuple(r.wheel for r in results if r.unstable)
@@ -253,9 +264,9 @@ def classify_vehicle(
         return make(FrictionClass.HIGH, DEMAND)
     if abs_reported or len(unstable) >= min(2, len(results)):
         return make(FrictionClass.REDUCED, LIMIT)
-    if main is not None:
+    if main is not None and use_main:
         return make(_by_ratio(main.ratio, cfg.high_ratio, cfg.low_ratio), RATIO, main, mu_cut)
-    if light is not None and light_mu_cut is not None:
+    if light is not None and light_mu_cut is not None and use_light:
         high = cfg.light_high_ratio
         if high is not None and light.ratio > high:
             return make(FrictionClass.HIGH, LIGHT_RATIO, light, light_mu_cut, k_star_light)

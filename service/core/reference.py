@@ -14,11 +14,13 @@ on the simulator (``docs/results/production.md``):
   Gustafsson's slip-slope monitoring) on the standardised residuals z = (log k − log k*)/scale
   of proven brakes raises an alarm when g = Σ(|z| − drift) exceeds ``change_threshold`` and
   ``CONFIRM`` consecutive proven brakes lie beyond ``OUTLIER_Z`` scatters on that side; the
-  reference then restarts from them. A softer tyre must also be confirmed by a brake whose
-  demand exceeded the HIGH bound (0.71): µcal 0.6 lies inside a soapy road's µmax range
-  (0.45-0.7), so "proven" brakes on soapy road exist, and one of them restarting the reference
-  at a soapy k (what an unconfirmed CUSUM did on the thesis program) turns every later soapy
-  brake into HIGH. Outlying proven brakes are held out of the buffer until they are confirmed.
+  reference then restarts from them. A softer tyre must also be shown by a brake whose demand
+  exceeded the HIGH bound (0.71) and whose k alone lies beyond ``change_threshold`` scatters,
+  and the reference restarts from such brakes only: µcal 0.6 lies inside a soapy road's µmax
+  range (0.45-0.7), so "proven" brakes on soapy road exist, and one of them restarting the
+  reference at a soapy k (what an unconfirmed CUSUM did on the thesis program) turns every
+  later soapy brake into HIGH. Outlying proven brakes are held out of the buffer until they
+  are confirmed.
 - **A wearing tyre drifts, and a mean lags.** The buffer's mean refers to its middle, ten proven
   brakes (about thirty brakes) back: on the thesis's drift drive (slope halving over 100
   brakes) that lag was 6 %, the whole 94 % margin. Each value is stored with the brake count at
@@ -168,7 +170,8 @@ class TierReference:
     def in_doubt(self) -> bool:
         """A brake proven above the HIGH bound disagreed with k* by more than ``OUTLIER_Z``
         scatters and no later proven brake has settled it yet: the reference may belong to a
-        tyre that is no longer on the car, and ratio verdicts against it are withheld."""
+        tyre that is no longer on the car, and ratio verdicts against it are withheld
+        (whether the disagreement is a step or noise, the next proven brake decides)."""
         return any(c > 0.0 for _, _, c in self._run_neg) or any(
             c > 0.0 for _, _, c in self._run_pos)
 
@@ -208,12 +211,20 @@ class TierReference:
             self._run_neg = [*self._run_neg, entry] if z < -OUTLIER_Z else []
             keep = abs(z) <= OUTLIER_Z or certain
             for run, g in ((self._run_pos, self._g_pos), (self._run_neg, self._g_neg)):
-                # A softer tyre must be confirmed on a road proven above the HIGH bound: two
-                # soapy brakes that reached µcal would otherwise look exactly like it.
-                softer = run is self._run_neg
-                if (g > self._threshold and len(run) >= CONFIRM
-                        and (not softer or any(c > 0.0 for _, _, c in run))):
+                if g <= self._threshold or len(run) < CONFIRM:
+                    continue
+                if run is self._run_pos:  # a stiffer tyre: no lubricated road looks like it
                     self._restart((a, v) for a, v, _ in run)
+                    changed = True
+                    break
+                # A softer tyre must be shown by a brake proven above the HIGH bound whose k
+                # alone is a step (beyond change_threshold scatters), not noise; the restart
+                # keeps only such brakes: the others may have been on soapy road.
+                ref_log = math.log(before.k_star)
+                steps = [(a, v) for a, v, c in run
+                         if c > 0.0 and (v - ref_log) / before.scatter < -self._threshold]
+                if steps:
+                    self._restart(steps)
                     changed = True
                     break
         if not changed and keep:
@@ -252,28 +263,33 @@ class TierReference:
         lo, hi = centre - WINSOR * scale, centre + WINSOR * scale
         clipped = [min(max(v, lo), hi) for v in pool]
         mean = sum(clipped) / len(pool)
+        weights = [1.0] * n
         if self._memory is not None and n >= PRIOR_UNTIL:
-            # Recent brakes weigh more (memory in brakes): a wearing tyre's old k fades.
-            newest = self._at[-1]
-            w = [math.exp(-(newest - a) / self._memory) for a in self._at]
-            mean = sum(wi * v for wi, v in zip(w, clipped[:n], strict=True)) / sum(w)
+            # Recent brakes weigh more (memory in brakes): a wearing tyre's old k fades. The
+            # exponent is clamped at 0: a brake count from another time base never weighs more.
+            newest = max(self._at)
+            weights = [math.exp(-min(max(newest - a, 0.0), 700.0) / self._memory)
+                       for a in self._at]
+            mean = sum(w * v for w, v in zip(weights, clipped[:n], strict=True)) / sum(weights)
         self._trend = None
         if n >= TREND_MIN:
-            self._trend = self._fit_drift(clipped[:n], mean)
+            self._trend = self._fit_drift(clipped[:n], mean, weights)
         ref = ReferenceSlope(math.exp(mean), "adaptive", n, scale, self.changes)
         if self._trend is not None:
             ref = ReferenceSlope(self.k_star_at(self._at[-1], mean), "adaptive", n, scale,
                                  self.changes)
         return ref
 
-    def _fit_drift(self, xs: Sequence[float], mean: float) -> tuple[float, float, float] | None:
-        """(slope per brake, mean brake count, mean log k) of the drift line through the
-        buffer when its slope is significant, else ``None``. The slope is Theil and Sen's
-        median of pairwise slopes, so one outlying brake cannot tilt it; its standard error
-        is taken from the robust scatter of the residuals."""
+    def _fit_drift(self, xs: Sequence[float], mean: float, weights: Sequence[float]
+                   ) -> tuple[float, float, float] | None:
+        """(slope per brake, centre brake count, mean log k) of the drift line through the
+        buffer when its slope is significant, else ``None``. The line passes through the
+        (weighted) mean at the same weighted mean brake count, so the memory does not bias it.
+        The slope is Theil and Sen's median of pairwise slopes, so one outlying brake cannot
+        tilt it; its standard error is taken from the robust scatter of the residuals."""
         ats = list(self._at)
         n = len(xs)
-        a_mean = sum(ats) / n
+        a_mean = sum(w * a for w, a in zip(weights, ats, strict=True)) / sum(weights)
         sxx = sum((a - a_mean) ** 2 for a in ats)
         if sxx <= 0.0 or n <= 2:
             return None
