@@ -191,7 +191,8 @@ def plausibility_check(
     cfg: ClassifierConfig,
 ) -> tuple[str, str] | None:
     """(kind, message) of the first implausibility found (kind ``"demand"``, ``"slope"`` or
-    ``"spread"``), or ``None``."""
+    ``"spread"``), or ``None``. ``tiers`` are the fused tiers, deepest (main) first: the
+    spread is judged on the first one present."""
     top = max((r.demand for r in results), default=0.0)
     if top > cfg.max_plausible_mu:
         return DEMAND_PROBLEM, (
@@ -199,25 +200,27 @@ def plausibility_check(
             " check estimator.vehicle.mass_kg, braking.brake_share and braking.braked_wheels"
         )
     lo, hi = cfg.plausible_k
+    # The deepest tier each wheel reached judges it: a light fit spans half the µ range and
+    # scatters accordingly, so it is used only where the wheel has no fit at µcut.
     for r in results:
-        for fit in (r.k_cut, r.k_light):
-            if fit is not None and fit.k is not None and fit.n_points >= 10 and (
-                fit.mu_span >= 0.1 and not lo <= fit.k <= hi
-            ):
-                return SLOPE_PROBLEM, (
-                    f"slip slope k = {fit.k:.1f} of wheel {r.wheel.upper()} is outside the "
-                    f"physical range [{lo:g}, {hi:g}]: check the velocity source (reference "
-                    "wheels that are braked?), vehicle.effective_radius_m and the wheel mapping"
-                )
-    for fused in tiers:
-        # One wheel's outlier is left out of the ratio; wheels spread beyond anything their
-        # scatter and the axles' differences explain mean the inputs do not fit the car.
-        if fused is not None and fused.spread > cfg.max_wheel_spread:
-            return SPREAD_PROBLEM, (
-                f"braked wheels disagree by {100.0 * (math.exp(fused.spread) - 1.0):.0f} % in k: "
-                "check the wheel mapping (can.wheels), braking.brake_share and "
-                "vehicle.static_load_n"
+        fit = r.k_cut if r.k_cut is not None else r.k_light
+        if fit is not None and fit.k is not None and fit.n_points >= 10 and (
+            fit.mu_span >= 0.1 and not lo <= fit.k <= hi
+        ):
+            return SLOPE_PROBLEM, (
+                f"slip slope k = {fit.k:.1f} of wheel {r.wheel.upper()} is outside the "
+                f"physical range [{lo:g}, {hi:g}]: check the velocity source (reference "
+                "wheels that are braked?), vehicle.effective_radius_m and the wheel mapping"
             )
+    fused = next((f for f in tiers if f is not None), None)
+    # One wheel's outlier is left out of the ratio; wheels spread beyond anything their
+    # scatter and the axles' differences explain mean the inputs do not fit the car.
+    if fused is not None and fused.spread > cfg.max_wheel_spread:
+        return SPREAD_PROBLEM, (
+            f"braked wheels disagree by {100.0 * (math.exp(fused.spread) - 1.0):.0f} % in k: "
+            "check the wheel mapping (can.wheels), braking.brake_share and "
+            "vehicle.static_load_n"
+        )
     return None
 
 
