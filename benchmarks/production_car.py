@@ -84,7 +84,9 @@ VARIANTS: dict[str, tuple[str, dict[str, dict[str, Any]]]] = {
     "change detector off": ("no CUSUM restart", {"calibration": {"change_threshold": 100.0}}),
     "speed smoothing on": ("ground speed fitted by a local quadratic, not interpolated",
                            {"velocity": {"smoothing": True}}),
-    "k* from 1 brake": ("buffer of one proven brake (no robust pooling)",
+    "k* from 1 brake": ("buffer of one proven brake: k* stays the mean of the factory value "
+                        "and the last proven brake (the factory value counts below three), "
+                        "no drift line, no light tier",
                         {"calibration": {"buffer_maneuvers": 1}}),
     "no outlier rejection": ("every wheel in the weighted mean",
                              {"classifier": {"outlier_tolerance": 1.0}}),
