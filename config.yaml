@@ -67,7 +67,7 @@ estimator:
     high_bound_mu: 0.71          # µmax a HIGH verdict promises
     max_age_s: 600.0             # an estimate older than this is NOT_AVAILABLE
     light_high_ratio: null       # the light tier's HIGH line (null: a light brake never says HIGH)
-    light_reduced_ratio: 0.90    # a light brake at or below this ratio is REDUCED
+    light_reduced_ratio: 0.85    # a light brake at or below this ratio is REDUCED
     outlier_tolerance: 0.12      # a wheel this far (log k ratio) from the median is left out
     max_plausible_mu: 1.3        # a held demand beyond this: implausible inputs, no verdict
     plausible_k: [5.0, 100.0]    # slip slopes a tyre can have

@@ -64,7 +64,7 @@ DESIGN = """## How the vehicle verdict is formed, and why
   above the HIGH bound, because µcal 0.6 lies inside a soapy road's µmax range). Each wheel
   has a factor against the front axle, learned on any road.
 - **Light tier**: k at |µ| = 0.25 against its own reference, calibrated from the same proven
-  brakes; it says REDUCED at or below 0.90 and never HIGH by default (with a HIGH line at
+  brakes; it says REDUCED at or below 0.85 and never HIGH by default (with a HIGH line at
   0.94 lubricated light brakes were called HIGH on the four-wheel drives).
 - **Ground speed**: a held ground-speed value is advanced by a·age to the wheel speeds'
   instant (this removed a −7 % bias of k on four-wheel brakes). Smoothing it by a local

@@ -209,9 +209,11 @@ class ClassifierConfig(_Model):
     ``null``: a light brake never says HIGH. Its fit spans half the µ range of a 0.4 fit, and
     with a ground-speed sensor's noise its ratio scatters ±15 % on dry road: on the simulated
     four-wheel drives a HIGH line let lubricated light brakes through."""
-    light_reduced_ratio: Fraction = 0.90
+    light_reduced_ratio: Fraction = 0.85
     """The light tier's REDUCED line: a light brake whose ratio is at or below it is REDUCED
-    (evidence of a slippery road); between the two lines it gives no verdict."""
+    (evidence of a slippery road); between the two lines it gives no verdict. Chosen on the
+    four-wheel tuning drives (seeds 211-213): at 0.90 a tenth more of the dry light brakes
+    were called REDUCED for two points more coverage."""
     outlier_tolerance: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.12
     """A wheel whose ratio k/k*ᵢ is further than this (in log, ≈ 12 %) from the wheels' weighted
     median is left out of the vehicle's ratio (a single wheel's outlier must not decide)."""
