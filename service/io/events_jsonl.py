@@ -126,16 +126,14 @@ class EventsWriter:
         self.count = 0
 
     def write(self, record: ManeuverRecord, qualifier: Qualifier) -> dict[str, Any]:
-        """Append one event; returns its object."""
-        obj = event_dict(record, qualifier)
-        self._stream.write(json.dumps(obj, allow_nan=False) + "\n")
-        self._stream.flush()
-        self.count += 1
-        return obj
+        """Append one wheel event; returns its object."""
+        return self._emit(event_dict(record, qualifier))
 
     def write_vehicle(self, record: VehicleRecord, qualifier: Qualifier) -> dict[str, Any]:
         """Append one vehicle event; returns its object."""
-        obj = vehicle_event_dict(record, qualifier)
+        return self._emit(vehicle_event_dict(record, qualifier))
+
+    def _emit(self, obj: dict[str, Any]) -> dict[str, Any]:
         self._stream.write(json.dumps(obj, allow_nan=False) + "\n")
         self._stream.flush()
         self.count += 1
