@@ -52,10 +52,11 @@ DESIGN = """## How the vehicle verdict is formed, and why
 - **Fusion** (`service/core/fusion.py`): per µcut tier, each braked wheel's ratio k/k*ᵢ
   against its own reference, weighted by its fit's precision (relative standard error from
   the RLS residuals and covariance, with a 2 % floor for the error all wheels share); a wheel
-  further than 12 % from the weighted median is left out. The alternatives are in the table
-  of variants: without outlier rejection a single wheel with a bad fit moves the vehicle's
-  ratio (more errors on the four-wheel programs); the earlier rule, the most cautious wheel,
-  called about half of the dry brakes of a four-wheel car REDUCED.
+  further than 12 % from the median is left out. Against the alternatives (table of
+  variants): the earlier rule, the most cautious wheel's own verdict, misclassifies about
+  twice as many four-wheel brakes; leaving no wheel out changes nothing measurable here,
+  because no simulated wheel fails on its own (its purpose is a faulty wheel-speed sensor or
+  tone ring, which the simulator does not inject: it is kept for that).
 - **Demand** is |F| / ΣNᵢ over the braked wheels: never more than the most utilised wheel's
   |µ|, whatever the brake shares, so a wrong share cannot prove a soapy road high.
 - **Reference** (`service/core/reference.py`): one value per demand-proven brake, winsorised
