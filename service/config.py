@@ -113,9 +113,10 @@ class VelocityConfig(_Model):
     smoothing: bool = False
     """Smooth the ground speed at the points' instant with a quadratic least-squares fit over
     the samples around it (:mod:`service.core.smoothing`); off (default): linear
-    interpolation. Off because the regression already averages the noise over the brake: on
-    the simulated four-wheel drives smoothing only added bias (18.8 % misclassified with it,
-    12.7 % without, ``docs/results/production.md``)."""
+    interpolation. Off because the regression already averages the noise over the brake and
+    the gain is mixed (``docs/results/production.md``, variant "speed smoothing on"): with it
+    1.5 % / 1.8 % misclassified on the thesis / mixed programs against 2.0 % / 2.4 %, but
+    11.3 % / 15.5 % on fourwheel / swap against 10.1 % / 13.4 %."""
 
 
 class BrakingConfig(_Model):

@@ -9,10 +9,11 @@ points are formed L ≈ 17 samples in the past (the differentiator's lag), so sa
 sides of that instant are available: a least-squares polynomial through the window around it
 removes most of the noise and, for a quadratic, no signal that changes like a brake does.
 
-Measured, it does not pay: the slope's error comes from the noise's low-frequency content
-over the brake, which a 0.36 s smoother leaves in place, while its bias at the ramp's corners
-stays. On the simulated four-wheel drives it raised misclassification (12.7 % → 18.8 %), so it
-is off by default (``estimator.velocity.smoothing``); kept for comparison.
+Measured, it does not pay where it was meant to: the slope's error comes from the noise's
+low-frequency content over the brake, which a 0.36 s smoother leaves in place, while its bias
+at the ramp's corners stays. On the four-wheel programs with a ground-speed sensor it raised
+misclassification (fourwheel 10.1 % → 11.3 %, swap 13.4 % → 15.5 %; it helped a little on the
+thesis and mixed programs), so it is off by default (``estimator.velocity.smoothing``).
 """
 
 from __future__ import annotations
