@@ -27,7 +27,7 @@ from service.can.error_frames import decode_error_frame
 from service.can.mapping import InputMapping, OutputSpec
 from service.config import WHEELS
 from service.core.classifier import FrictionClass
-from service.core.estimator import FrictionEstimator
+from service.core.estimator import FrictionEstimator, Verdict
 from service.core.qualifier import InputHealth, Qualifier, decide_qualifier
 
 MAX_CATCHUP_CYCLES = 100
@@ -276,8 +276,11 @@ class FrameProcessor:
         self._grid_n = 1
         self._next_due = t + self.cycle_s
 
-    def health(self, now: float) -> InputHealth:
-        """The inputs' state at ``now``."""
+    def health(self, now: float, verdict: Verdict | None = None) -> InputHealth:
+        """The inputs' state at ``now`` (``verdict``: the estimator's at ``now``, if the
+        caller has it already)."""
+        if verdict is None:
+            verdict = self.estimator.verdict(now)
         d = self.decoder
         last_err = d.last_integrity_error_t
         return InputHealth(
@@ -289,7 +292,7 @@ class FrameProcessor:
             <= INTEGRITY_HOLD_S,
             bus_fault=self._external_fault or now < self._fault_until,
             any_sample=d.stats.samples > 0,
-            implausible_estimate=self.estimator.verdict(now).implausible,
+            implausible_estimate=verdict.implausible,
         )
 
     def qualifier(self, now: float) -> Qualifier:
@@ -298,7 +301,8 @@ class FrameProcessor:
 
     def content(self, now: float) -> FrameContent:
         """What a frame published at ``now`` says."""
-        return frame_content(self.estimator.verdict(now), self.qualifier(now))
+        verdict = self.estimator.verdict(now)
+        return frame_content(verdict, decide_qualifier(self.health(now, verdict)))
 
     def _publish(self, t: float, content: FrameContent) -> can.Message:
         frame = self.encoder.message(t, content, self.channel)

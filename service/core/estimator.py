@@ -261,9 +261,9 @@ class FrictionEstimator:
         self.factors = WheelFactors(wheels, cal.offset_maneuvers, anchors)
         self.light_factors = WheelFactors(wheels, cal.offset_maneuvers, anchors)
         self._light_cut = config.maneuver.light_mu_cut
-        self._group: list[ManeuverResult] = []
-        self._group_refs: dict[Wheel, float] = {}
         self._group_records: list[tuple[ManeuverResult, WheelEstimate | None, float]] = []
+        """The wheel maneuvers of the vehicle maneuver in progress: result, the wheel's own
+        estimate, the k*ᵢ it was compared with."""
         self._group_abs = False
         self._group_demand = 0.0
         self._mu_tot1 = self._mu_tot2 = 0.0
@@ -311,7 +311,6 @@ class FrictionEstimator:
         for ch in self.channels:
             ch.delay.clear()
             ch.tracker.abort()
-        self._group.clear()
         self._group_records.clear()
         self._group_abs = False
         self._group_demand = 0.0
@@ -525,7 +524,7 @@ class FrictionEstimator:
             self._mu_tot1 = mu_total
             if stable and not self._group_abs and held > self._group_demand:
                 self._group_demand = held
-        elif self._group:
+        elif self._group_records:
             events = [self._finish_vehicle()]
         if trace is not None:
             active = tuple(ch.tracker.demand > 0.0 for ch in self.channels)
@@ -543,8 +542,6 @@ class FrictionEstimator:
         k_ref = self.reference.k_star_at(self._maneuver_count + 1) * self.factors.factor(
             ch.wheel)
         estimate = classify_maneuver(result, k_ref, self.config.classifier)
-        self._group.append(result)
-        self._group_refs[ch.wheel] = k_ref
         self._group_records.append((result, estimate, k_ref))
 
     def _finish_vehicle(self) -> VehicleEstimate:
@@ -552,7 +549,7 @@ class FrictionEstimator:
         cfg = self.config
         # A wheel that started twice within one vehicle maneuver: keep its fuller part.
         by_wheel: dict[Wheel, ManeuverResult] = {}
-        for r in self._group:
+        for r, _, _ in self._group_records:
             old = by_wheel.get(r.wheel)
             if old is None:
                 by_wheel[r.wheel] = r
@@ -569,7 +566,6 @@ class FrictionEstimator:
         abs_reported = self._group_abs
         demand = self._group_demand
         self._maneuver_count += 1
-        self._group = []
         self._group_abs = False
         self._group_demand = 0.0
         self._mu_tot1 = self._mu_tot2 = 0.0
@@ -647,7 +643,6 @@ class FrictionEstimator:
                 est, tuple(results), refs, admitted, k_main, self.reference.k_star, changed,
                 tiers,
             ))
-        self._group_refs = {}
         return est
 
     # -- queries -----------------------------------------------------------------------------

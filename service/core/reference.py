@@ -394,10 +394,6 @@ class WheelFactors:
         """e^{bᵢ}: the wheel's k relative to the vehicle scale."""
         return math.exp(self.offsets.get(wheel, 0.0))
 
-    def normalised_log_k(self, wheel: str, k: float) -> float:
-        """log k − bᵢ: the wheel's k on the vehicle scale."""
-        return math.log(k) - self.offsets.get(wheel, 0.0)
-
     def update(self, ks: Mapping[str, float]) -> None:
         """Learn from one maneuver's trusted k per wheel (needs two wheels or more, one of
         them an anchor: otherwise the maneuver cannot be put on the vehicle scale)."""

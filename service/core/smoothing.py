@@ -46,7 +46,3 @@ def local_poly_taps(length: int, at: float, order: int = 2) -> npt.NDArray[np.fl
     h: npt.NDArray[np.float64] = vander @ np.linalg.solve(vander.T @ vander, basis)
     return h
 
-
-def noise_gain(taps: npt.ArrayLike) -> float:
-    """Factor on the standard deviation of white noise through ``taps``: √Σh²."""
-    return float(math.sqrt(float(np.sum(np.square(np.asarray(taps, dtype=np.float64))))))
