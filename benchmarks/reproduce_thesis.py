@@ -1182,8 +1182,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "## 5. Confusion matrices",
         "",
         "Truth per simulated maneuver: lubricated (soapy) or not (dry, wet). The estimate of a "
-        "maneuver is the most cautious class over its braked wheels (what the vehicle verdict "
-        "becomes); a maneuver that gives no class (demand below µcut without instability, or "
+        "maneuver is its vehicle verdict, fused over the braked wheels (`service/core/fusion.py`; "
+        "`docs/results/production.md` scores it with the production programs); a maneuver "
+        "that gives no class (demand below µcut without instability, or "
         "too little excitation) is *not available*. Misclassification = not-lubricated roads "
         "called REDUCED/LOW plus lubricated roads called HIGH, over the maneuvers that got a "
         "class. DANGEROUS = a lubricated road called HIGH. "
@@ -1209,8 +1210,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "",
         *score_lines(sm4, "µcut 0.4"),
         "",
-        "Per wheel (µcut 0.4; each wheel has its own tracker and calibrated k*, the vehicle "
-        "takes the most cautious):",
+        "Per wheel (µcut 0.4; each wheel has its own tracker and is compared with k*·e^{bᵢ}, "
+        "its factor against the front axle; the vehicle verdict fuses them):",
         "",
         *wheel_lines(mixed_out4),
         "",
