@@ -50,6 +50,13 @@ class VehicleConfig(_Model):
     drag_coefficient_kg_per_m: NonNegativeFloat = 0.53
     static_load_n: PerWheel = PerWheel(fl=5297.0, fr=5396.0, rl=4416.0, rr=4513.0)
     effective_radius_m: PerWheel = PerWheel(fl=0.321, fr=0.321, rl=0.321, rr=0.321)
+    drive: Literal["front", "rear", "all"] = "front"
+    """Driven axle (the thesis's car: front-wheel drive). Between brakes the undriven axle
+    rolls freely and gives the ground-speed observer its speed; an all-wheel-drive car has
+    no such axle (see :class:`GroundSpeedConfig`)."""
+    pitch_gradient_deg_per_g: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 1.0
+    """Body pitch per g of longitudinal acceleration, degrees (passenger cars 0.5-2). It tilts
+    a body-fixed accelerometer during a brake; the ground-speed observer removes it."""
 
     @property
     def wheelbase_m(self) -> float:
@@ -117,6 +124,47 @@ class VelocityConfig(_Model):
     the gain is mixed (``docs/results/production.md``, variant "speed smoothing on"): with it
     1.5 % / 1.8 % misclassified on the thesis / mixed programs against 2.0 % / 2.4 %, but
     11.3 % / 15.5 % on fourwheel / swap against 10.1 % / 13.4 %."""
+
+
+class GroundSpeedConfig(_Model):
+    """The ground-speed observer (:mod:`service.core.ground_speed`): the car's longitudinal
+    accelerometer integrated through a brake, its offset learned between brakes from wheels
+    that cannot be slipping much. Used when ``can.acceleration`` is mapped and
+    ``estimator.velocity.reference_wheels`` is empty."""
+
+    accel_noise_mps2: Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)] = 0.05
+    """RMS noise of one accelerometer value, m/s²."""
+    accel_period_s: Annotated[float, Field(ge=0.001, le=0.5, allow_inf_nan=False)] = 0.01
+    """The accelerometer's sample period, s."""
+    bias_walk_mps2_per_sqrt_s: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.01
+    """How fast the offset (sensor drift and road grade together) may wander, m/s²/√s. Hilly
+    roads need more (grade changes are offset changes to a body-fixed sensor)."""
+    initial_bias_mps2: Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)] = 0.3
+    """Standard deviation of the offset before anything was learned, m/s²."""
+    wheel_noise_mps: Annotated[float, Field(gt=0, le=2, allow_inf_nan=False)] = 0.03
+    """RMS noise of one wheel speed used as ground speed, m/s."""
+    pitch_uncertainty: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.3
+    """Fraction of ``vehicle.pitch_gradient_deg_per_g`` that is not known; its effect is
+    added to the speed's uncertainty."""
+    sensor_noise_mps: Annotated[float, Field(gt=0, le=2, allow_inf_nan=False)] = 0.03
+    """RMS noise of ``can.velocity`` when it is an independent ground-speed sensor, m/s."""
+    gnss_noise_mps: Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)] = 0.1
+    """RMS noise of one ``can.gnss_speed`` value, m/s."""
+    gnss_latency_s: Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] = 0.1
+    """How long before its frame a GNSS speed was measured, s."""
+    brake_decel_mps2: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 0.6
+    """Without a mapped brake switch, a deceleration beyond this counts as braking (the wheels
+    are then not trusted), m/s²."""
+    drive_accel_mps2: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 0.4
+    """Without a mapped pedal or drive torque, an acceleration beyond this counts as driving,
+    m/s²."""
+    pedal_threshold: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 2.0
+    """An accelerator pedal above this (the signal's unit, usually %) is driving."""
+    torque_threshold_nm: Annotated[float, Field(ge=0, le=10000, allow_inf_nan=False)] = 30.0
+    """A drive torque above this is driving, N·m."""
+    max_uncertainty_ratio: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.15
+    """A brake whose ground-speed uncertainty exceeds this fraction of the slip speed it
+    measures at µcut (|µcut|/k·v) gives no verdict."""
 
 
 class BrakingConfig(_Model):
@@ -300,6 +348,34 @@ class VelocitySignalConfig(_Model):
     signal: CanName
     unit: SpeedUnitName | None = None
     qualifier: QualifierSignalConfig | None = None
+    kind: Literal["ground", "wheel_based"] = "ground"
+    """``ground``: an independent sensor (radar, optical, GNSS-aided); ``wheel_based``: the
+    ABS unit's reference speed, computed from the wheel speeds, which slips with them during a
+    brake and is no ground speed then (a car like that needs ``can.acceleration``)."""
+
+
+class AccelerationSignalConfig(_Model):
+    """The car's longitudinal accelerometer (the ESC's sensor cluster).
+
+    The product's convention is forward positive (a brake is negative), in m/s²: ``sign: -1``
+    for a signal that reads deceleration positive, ``unit: g`` for one in g, ``offset_mps2``
+    subtracted after scaling (a known mounting offset; the observer learns the rest).
+    """
+
+    message: CanName
+    signal: CanName
+    unit: Literal["m/s^2", "g"] | None = None
+    sign: Literal[1, -1] = 1
+    offset_mps2: Annotated[float, Field(ge=-5, le=5, allow_inf_nan=False)] = 0.0
+
+
+class DriveSignalsConfig(_Model):
+    """Optional powertrain signals of one message: while the pedal is pressed or torque is
+    delivered the driven wheels carry traction slip and are not a ground speed."""
+
+    message: CanName
+    accel_pedal: CanName | None = None
+    drive_torque: CanName | None = None
 
 
 class BrakeSignalsConfig(_Model):
@@ -376,7 +452,11 @@ class CanConfig(_Model):
     bus: BusConfig = BusConfig()
     wheels: dict[Wheel, WheelSignalConfig] = Field(default_factory=_default_wheels)
     velocity: VelocitySignalConfig | None = None
+    acceleration: AccelerationSignalConfig | None = None
+    gnss_speed: VelocitySignalConfig | None = None
+    """A GNSS speed over ground (its ``kind`` is ignored: always independent)."""
     brake: BrakeSignalsConfig | None = None
+    drive: DriveSignalsConfig | None = None
     messages: dict[CanName, MessageConfig] = {}
     output: OutputConfig = OutputConfig()
     fault_hold_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 1.0
@@ -397,6 +477,7 @@ class EstimatorConfig(_Model):
     sampling: SamplingConfig = SamplingConfig()
     differentiator: DifferentiatorConfig = DifferentiatorConfig()
     velocity: VelocityConfig = VelocityConfig()
+    ground_speed: GroundSpeedConfig = GroundSpeedConfig()
     braking: BrakingConfig = BrakingConfig()
     normal_force: NormalForceConfig = NormalForceConfig()
     slip: SlipConfig = SlipConfig()

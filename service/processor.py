@@ -28,6 +28,7 @@ from service.can.mapping import InputMapping, OutputSpec
 from service.config import WHEELS
 from service.core.classifier import FrictionClass
 from service.core.estimator import FrictionEstimator, Verdict
+from service.core.ground_speed import GroundSpeedSource, make_ground_speed_source
 from service.core.qualifier import InputHealth, Qualifier, decide_qualifier
 
 MAX_CATCHUP_CYCLES = 100
@@ -92,7 +93,19 @@ class FrameProcessor:
         # Wheels the estimate needs: the braked ones and the velocity reference wheels.
         self._needed = tuple(sorted({WHEELS.index(w) for w in (
             *ecfg.braking.braked_wheels, *ecfg.velocity.reference_wheels)}))
-        self._needs_velocity = not ecfg.velocity.reference_wheels
+        self.ground_speed: GroundSpeedSource | None = None
+        """The ground-speed observer, when an accelerometer is mapped (no reference wheels)."""
+        if mapping.acceleration_message is not None and not ecfg.velocity.reference_wheels:
+            source = make_ground_speed_source(ecfg)
+            self.ground_speed = source
+            self.decoder.on_acceleration = source.on_accel
+            self.decoder.on_gnss_speed = source.on_gnss
+            if mapping.velocity_message is not None and mapping.velocity_is_ground:
+                self.decoder.on_ground_speed = source.on_sensor_speed
+        gcfg = ecfg.ground_speed
+        self._pedal_threshold = gcfg.pedal_threshold
+        self._torque_threshold = gcfg.torque_threshold_nm
+        self._needs_velocity = not ecfg.velocity.reference_wheels and self.ground_speed is None
         self._sample_complete = True
         self._has_abs = mapping.brake_message is not None
         self.last_batch: tuple[int, float | None, float | None] = (0, None, None)
@@ -146,9 +159,23 @@ class FrameProcessor:
                 break
         self._sample_complete = complete
         abs_active = self._has_abs and self.decoder.abs_active_at(t)
-        events = self.estimator.update(
-            sample.t_s, w, sample.velocity_mps, abs_active, sample.velocity_t_s
-        )
+        source = self.ground_speed
+        if source is None:
+            events = self.estimator.update(
+                sample.t_s, w, sample.velocity_mps, abs_active, sample.velocity_t_s
+            )
+        else:
+            decoder = self.decoder
+            est = source.on_wheels(
+                sample.t_s, w, decoder.braking_at(t),
+                decoder.driving_at(t, self._pedal_threshold, self._torque_threshold),
+            )
+            # The observer's speed is of the sample's own instant (age 0).
+            events = self.estimator.update(
+                sample.t_s, w, est.v_mps if est is not None else None, abs_active,
+                sample.t_s if est is not None else None,
+                est.sigma_mps if est is not None else math.inf,
+            )
         if events:
             return self._spontaneous(t, out)
         return out

@@ -16,6 +16,7 @@ the estimator restarts on it. No timestamp difference is ever divided by.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -118,6 +119,17 @@ class InputDecoder:
         self.abs_active: bool | None = None
         self._last_t: float | None = None
         self.last_integrity_error_t: float | None = None
+        self.accel_pedal: float | None = None
+        self.drive_torque_nm: float | None = None
+        self._drive_state = (
+            self._states[mapping.drive_message] if mapping.drive_message else None
+        )
+        self.on_acceleration: Callable[[float, float], None] | None = None
+        """Called with (timestamp, m/s² forward positive) for every valid acceleration."""
+        self.on_gnss_speed: Callable[[float, float], None] | None = None
+        """Called with (timestamp, m/s) for every valid GNSS speed."""
+        self.on_ground_speed: Callable[[float, float], None] | None = None
+        """Called with (timestamp, m/s) for every valid ``can.velocity`` value."""
 
     # -- per frame ---------------------------------------------------------------------------
 
@@ -200,6 +212,12 @@ class InputDecoder:
             self._decode_velocity(spec, big, little)
         if spec.abs_active is not None or spec.brake_switch is not None or spec.brake_pressure:
             self._decode_brake(spec, big, little)
+        if spec.acceleration is not None or spec.gnss_speed is not None:
+            self._decode_motion(spec, big, little, t_s)
+        if spec.accel_pedal is not None:
+            self.accel_pedal = self._read(spec.accel_pedal, big, little)
+        if spec.drive_torque is not None:
+            self.drive_torque_nm = self._read(spec.drive_torque, big, little)
 
         if not state.wheel_fields:
             return None
@@ -232,6 +250,46 @@ class InputDecoder:
         phys = self._read(sig.layout, big, little)
         if phys is not None:
             self._velocity = phys * sig.to_si
+            if self.on_ground_speed is not None and self._last_t is not None:
+                self.on_ground_speed(self._last_t, self._velocity)
+
+    def _decode_motion(self, spec: MappedMessage, big: int, little: int, t_s: float) -> None:
+        """The accelerometer and GNSS roles: handed to their listeners as they arrive (the
+        ground-speed observer integrates every value, not only the latest)."""
+        if spec.acceleration is not None:
+            phys = self._read(spec.acceleration.layout, big, little)
+            if phys is not None and self.on_acceleration is not None:
+                self.on_acceleration(t_s, phys * spec.acceleration.to_si
+                                     - spec.acceleration_offset)
+        if spec.gnss_speed is not None:
+            phys = self._read(spec.gnss_speed.layout, big, little)
+            if phys is not None and phys >= 0.0 and self.on_gnss_speed is not None:
+                self.on_gnss_speed(t_s, phys * spec.gnss_speed.to_si)
+
+    def driving_at(self, now: float, pedal_threshold: float, torque_threshold: float
+                   ) -> bool | None:
+        """The powertrain drives the wheels (pedal or torque above its threshold, from a fresh
+        frame); ``None`` when no drive signal is mapped or its message is stale."""
+        st = self._drive_state
+        if st is None or not self._fresh(st, now):
+            return None
+        pedal, torque = self.accel_pedal, self.drive_torque_nm
+        if pedal is None and torque is None:
+            return None
+        return (pedal is not None and pedal > pedal_threshold) or (
+            torque is not None and torque > torque_threshold)
+
+    def braking_at(self, now: float) -> bool | None:
+        """The brake switch (or ABS) says the brake is on, from a fresh brake frame; ``None``
+        when no such signal is mapped or its message is stale."""
+        key = self.mapping.brake_message
+        if key is None or not self._fresh(self._states[key], now):
+            return None
+        if self.brake_pressed is None and self.abs_active is None:
+            if self.brake_pressure_bar is None:
+                return None
+            return self.brake_pressure_bar > 1.0
+        return bool(self.brake_pressed) or bool(self.abs_active)
 
     def _read(self, lay: SignalLayout, big: int, little: int) -> float | None:
         """A validated physical value, or ``None`` (counted) if not available / out of range."""
@@ -267,6 +325,7 @@ class InputDecoder:
         self._pending = set(self._wheel_keys)
         self.abs_active = self.brake_pressed = None
         self.brake_pressure_bar = None
+        self.accel_pedal = self.drive_torque_nm = None
         self.last_integrity_error_t = None
 
     @property

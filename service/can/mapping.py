@@ -71,6 +71,12 @@ class MappedMessage:
     abs_active: SignalLayout | None
     counter: CounterSpec | None
     checksum: ChecksumSpec | None
+    acceleration: ScaledSignal | None = None
+    """Longitudinal acceleration; ``to_si`` includes the configured sign (m/s², forward +)."""
+    acceleration_offset: float = 0.0
+    gnss_speed: ScaledSignal | None = None
+    accel_pedal: SignalLayout | None = None
+    drive_torque: SignalLayout | None = None
 
 
 @dataclass(frozen=True)
@@ -82,6 +88,11 @@ class InputMapping:
     velocity_message: tuple[int, bool] | None
     brake_message: tuple[int, bool] | None
     database: LoadedDatabase
+    acceleration_message: tuple[int, bool] | None = None
+    gnss_message: tuple[int, bool] | None = None
+    drive_message: tuple[int, bool] | None = None
+    velocity_is_ground: bool = True
+    """``can.velocity`` is an independent ground speed (not the ABS unit's wheel-based one)."""
 
     def can_filters(self) -> list[dict[str, Any]]:
         """Kernel receive filters (python-can's ``can_filters`` format) for the mapped IDs."""
@@ -186,6 +197,22 @@ def _speed_factor(
     return to_mps_factor(resolved, radius)
 
 
+_ACCEL_UNITS = {"m/s^2": 1.0, "m/s2": 1.0, "m/s²": 1.0, "mps2": 1.0, "g": 9.80665}
+
+
+def _accel_factor(
+    layout: SignalLayout, unit: str | None, field: str, problems: list[Problem]
+) -> float:
+    """Factor from the signal's physical unit to m/s² (configured unit, else the DBC's)."""
+    name = (unit or layout.unit or "").strip().lower().replace(" ", "")
+    factor = _ACCEL_UNITS.get(name)
+    if factor is None:
+        problems.append((field, f"signal {layout.name} has unit {layout.unit!r} in the DBC, "
+                         "which is not an acceleration unit; set unit: m/s^2 or g"))
+        return 1.0
+    return factor
+
+
 def _resolve_dbc(config_path: Path | None, value: str) -> Path:
     path = Path(value).expanduser()
     if not path.is_absolute() and config_path is not None:
@@ -210,9 +237,17 @@ def build_input_mapping(
     if refs and can_cfg.velocity is not None:
         problems.append(("can.velocity", "set, but estimator.velocity.reference_wheels "
                          f"({', '.join(refs)}) already gives the velocity; remove one of them"))
-    if not refs and can_cfg.velocity is None:
-        problems.append(("can.velocity", "required: estimator.velocity.reference_wheels is "
-                         "empty, so a ground-speed signal must be mapped"))
+    ground = can_cfg.velocity is not None and can_cfg.velocity.kind == "ground"
+    if not refs and not ground and can_cfg.acceleration is None:
+        what = ("can.velocity is the ABS unit's wheel-based speed, which slips with the "
+                "braked wheels" if can_cfg.velocity is not None else
+                "estimator.velocity.reference_wheels is empty and nothing else is mapped")
+        problems.append(("can.acceleration", f"braking verdicts need a ground speed: {what}; "
+                         "map `acceleration` (the ground-speed observer) or an independent "
+                         "`velocity` (kind: ground)"))
+    if refs and can_cfg.acceleration is not None:
+        problems.append(("can.acceleration", "set, but estimator.velocity.reference_wheels "
+                         f"({', '.join(refs)}) already gives the ground speed; remove one"))
     radii = config.estimator.vehicle.effective_radius_m
     roles: dict[str, dict[str, Any]] = {}
 
@@ -223,7 +258,8 @@ def build_input_mapping(
         if msg is None:
             return None
         roles[name] = {"msg": msg, "wheels": [], "velocity": None, "qualifier": None,
-                       "switch": None, "pressure": None, "abs": None}
+                       "switch": None, "pressure": None, "abs": None, "accel": None,
+                       "gnss": None, "pedal": None, "torque": None}
         return roles[name]
 
     for i, wheel in enumerate(WHEELS):
@@ -238,24 +274,48 @@ def build_input_mapping(
                                    problems)
             entry["wheels"].append((i, ScaledSignal(layout, factor)))
 
-    if can_cfg.velocity is not None:
-        vcfg = can_cfg.velocity
-        entry = role_entry(vcfg.message, "can.velocity.message")
+    for role, vcfg in (("velocity", can_cfg.velocity), ("gnss", can_cfg.gnss_speed)):
+        if vcfg is None:
+            continue
+        base = "can.velocity" if role == "velocity" else "can.gnss_speed"
+        entry = role_entry(vcfg.message, f"{base}.message")
+        if entry is None:
+            continue
+        layout = _layout(entry["msg"], vcfg.signal, f"{base}.signal", problems)
+        unit = vcfg.unit or (normalise_unit(layout.unit) if layout is not None else None)
+        if layout is not None and unit in ("rad/s", "rpm"):
+            problems.append((f"{base}.unit", f"{layout.name} is in {unit}: a ground "
+                             "speed must be a linear speed (km/h, m/s or mph)"))
+        elif layout is not None:
+            entry[role] = ScaledSignal(
+                layout, _speed_factor(layout, vcfg.unit, 1.0, f"{base}.unit", problems)
+            )
+        if vcfg.qualifier is not None:
+            if role == "gnss":
+                problems.append((f"{base}.qualifier", "not supported for the GNSS speed"))
+                continue
+            q = _layout(entry["msg"], vcfg.qualifier.signal, f"{base}.qualifier.signal",
+                        problems)
+            if q is not None:
+                entry["qualifier"] = (q, frozenset(vcfg.qualifier.ok_raw))
+
+    if can_cfg.acceleration is not None:
+        acfg = can_cfg.acceleration
+        entry = role_entry(acfg.message, "can.acceleration.message")
         if entry is not None:
-            layout = _layout(entry["msg"], vcfg.signal, "can.velocity.signal", problems)
-            unit = vcfg.unit or (normalise_unit(layout.unit) if layout is not None else None)
-            if layout is not None and unit in ("rad/s", "rpm"):
-                problems.append(("can.velocity.unit", f"{layout.name} is in {unit}: a ground "
-                                 "speed must be a linear speed (km/h, m/s or mph)"))
-            elif layout is not None:
-                entry["velocity"] = ScaledSignal(
-                    layout, _speed_factor(layout, vcfg.unit, 1.0, "can.velocity.unit", problems)
-                )
-            if vcfg.qualifier is not None:
-                q = _layout(entry["msg"], vcfg.qualifier.signal,
-                            "can.velocity.qualifier.signal", problems)
-                if q is not None:
-                    entry["qualifier"] = (q, frozenset(vcfg.qualifier.ok_raw))
+            layout = _layout(entry["msg"], acfg.signal, "can.acceleration.signal", problems)
+            if layout is not None:
+                factor = _accel_factor(layout, acfg.unit, "can.acceleration.unit", problems)
+                entry["accel"] = ScaledSignal(layout, factor * acfg.sign)
+
+    if can_cfg.drive is not None:
+        dcfg = can_cfg.drive
+        entry = role_entry(dcfg.message, "can.drive.message")
+        if entry is not None:
+            for role, signal in (("pedal", dcfg.accel_pedal), ("torque", dcfg.drive_torque)):
+                if signal is not None:
+                    field = "can.drive." + ("accel_pedal" if role == "pedal" else "drive_torque")
+                    entry[role] = _layout(entry["msg"], signal, field, problems)
 
     if can_cfg.brake is not None:
         bcfg = can_cfg.brake
@@ -270,12 +330,16 @@ def build_input_mapping(
     for name in can_cfg.messages:
         if name not in roles:
             problems.append((f"can.messages.{name}", f"message {name!r} carries no mapped "
-                             "signal (map a wheel, velocity or brake signal in it, or remove it)"))
+                             "signal (map a wheel, velocity, acceleration, brake or drive "
+                             "signal in it, or remove it)"))
 
     messages: dict[tuple[int, bool], MappedMessage] = {}
     wheel_keys: list[tuple[int, bool]] = []
     velocity_key: tuple[int, bool] | None = None
     brake_key: tuple[int, bool] | None = None
+    accel_key: tuple[int, bool] | None = None
+    gnss_key: tuple[int, bool] | None = None
+    drive_key: tuple[int, bool] | None = None
     for name, entry in roles.items():
         msg = entry["msg"]
         mcfg = can_cfg.messages.get(name, MessageConfig())
@@ -294,7 +358,9 @@ def build_input_mapping(
             layouts.append(entry["velocity"].layout)
         if entry["qualifier"] is not None:
             layouts.append(entry["qualifier"][0])
-        layouts += [x for x in (entry["switch"], entry["pressure"], entry["abs"]) if x]
+        layouts += [x for x in (entry["switch"], entry["pressure"], entry["abs"], entry["pedal"],
+                                entry["torque"]) if x]
+        layouts += [x.layout for x in (entry["accel"], entry["gnss"]) if x]
         counter = checksum = None
         if mcfg.counter is not None:
             lay = _layout(msg, mcfg.counter.signal, f"{field}.counter.signal", problems)
@@ -338,6 +404,14 @@ def build_input_mapping(
             abs_active=entry["abs"],
             counter=counter,
             checksum=checksum,
+            acceleration=entry["accel"],
+            acceleration_offset=(
+                can_cfg.acceleration.offset_mps2 if entry["accel"] is not None
+                and can_cfg.acceleration is not None else 0.0
+            ),
+            gnss_speed=entry["gnss"],
+            accel_pedal=entry["pedal"],
+            drive_torque=entry["torque"],
         )
         messages[key] = mapped
         if mapped.wheels:
@@ -346,9 +420,16 @@ def build_input_mapping(
             velocity_key = key
         if can_cfg.brake is not None and name == can_cfg.brake.message:
             brake_key = key
+        if mapped.acceleration is not None:
+            accel_key = key
+        if mapped.gnss_speed is not None:
+            gnss_key = key
+        if mapped.accel_pedal is not None or mapped.drive_torque is not None:
+            drive_key = key
     if problems:
         raise ConfigError([f"{field}: {text}" for field, text in problems])
-    return InputMapping(messages, tuple(wheel_keys), velocity_key, brake_key, db)
+    return InputMapping(messages, tuple(wheel_keys), velocity_key, brake_key, db,
+                        accel_key, gnss_key, drive_key, ground)
 
 
 OUTPUT_SIGNALS = (

@@ -261,12 +261,20 @@ class FrictionEstimator:
         self.factors = WheelFactors(wheels, cal.offset_maneuvers, anchors)
         self.light_factors = WheelFactors(wheels, cal.offset_maneuvers, anchors)
         self._light_cut = config.maneuver.light_mu_cut
+        self._cut_main = config.maneuver.mu_cut
+        self._cut_light = self._light_cut if self._light_cut is not None else 0.0
         self._group_records: list[tuple[ManeuverResult, WheelEstimate | None, float]] = []
         """The wheel maneuvers of the vehicle maneuver in progress: result, the wheel's own
         estimate, the k*ᵢ it was compared with."""
         self._group_abs = False
         self._group_demand = 0.0
         self._mu_tot1 = self._mu_tot2 = 0.0
+        self._sigma_rel = 0.0
+        """The ground speed's relative uncertainty σ/v at the latest sample."""
+        self._group_sigma = [0.0, 0.0]
+        """Largest σ/v of the vehicle maneuver in progress while its demand was below the main
+        and the light µcut (what the fit at each tier depends on)."""
+        self._max_sigma_ratio = config.ground_speed.max_uncertainty_ratio
         self._maneuver_count = 0
         """Vehicle maneuvers so far: the reference's measure of tyre use (drift per brake)."""
         self._last_vehicle: VehicleEstimate | None = None
@@ -315,6 +323,7 @@ class FrictionEstimator:
         self._group_abs = False
         self._group_demand = 0.0
         self._mu_tot1 = self._mu_tot2 = 0.0
+        self._group_sigma = [0.0, 0.0]
         self._ok = False
 
     def update(
@@ -324,6 +333,7 @@ class FrictionEstimator:
         velocity_mps: float | None = None,
         abs_active: bool = False,
         velocity_t_s: float | None = None,
+        velocity_sigma_mps: float = 0.0,
     ) -> list[VehicleEstimate] | None:
         """Process one sample.
 
@@ -336,6 +346,9 @@ class FrictionEstimator:
             velocity_t_s: when the separate ground speed was measured (its frame's timestamp),
                 if older than ``t_s``: the held value is advanced to ``t_s`` with the
                 differentiated acceleration before slip is formed (see :meth:`_step`).
+            velocity_sigma_mps: the ground speed's uncertainty (one standard deviation, m/s;
+                the observer's, :mod:`service.core.ground_speed`). A brake whose uncertainty
+                is too large for the slip it measures gets no ratio verdict.
 
         Returns:
             The vehicle estimates of maneuvers that ended with this sample, or ``None``.
@@ -387,6 +400,7 @@ class FrictionEstimator:
         if not (v >= 0.0 and v < MAX_SPEED_MPS):  # rejects NaN as well
             self._reject(t_s, "bad_velocity")
             return None
+        self._sigma_rel = velocity_sigma_mps / v if v > self._min_speed else math.inf
         braked = []
         for ch in self.channels:
             w = wheel_speeds_mps[ch.index]
@@ -519,6 +533,12 @@ class FrictionEstimator:
             for ch in self.channels:
                 mu_total += loads[ch.index]
             mu_total = -force / mu_total
+            sig = self._sigma_rel
+            gs = self._group_sigma
+            if mu_total <= self._cut_main and sig > gs[0]:
+                gs[0] = sig
+            if mu_total <= self._cut_light and sig > gs[1]:
+                gs[1] = sig
             held = min(mu_total, self._mu_tot1, self._mu_tot2)
             self._mu_tot2 = self._mu_tot1
             self._mu_tot1 = mu_total
@@ -590,11 +610,25 @@ class FrictionEstimator:
         # While a proven brake has put k* in doubt (a change of tyre not yet confirmed), the
         # ratios are against a reference that may be wrong: only demand and limit verdicts.
         doubt = self.reference.in_doubt
+        # The ground speed must be known well enough for the slip measured at the tier's µcut,
+        # |µcut|/k·v: its relative uncertainty σ/v against max_uncertainty_ratio·|µcut|/k.
+        sigma_main, sigma_light = self._group_sigma
+        self._group_sigma = [0.0, 0.0]
+        speed_main = main is None or sigma_main <= self._max_sigma_ratio * cfg.maneuver.mu_cut / (
+            k_main * main.ratio)
+        speed_light = light is None or self._light_cut is None or (
+            sigma_light <= self._max_sigma_ratio * self._light_cut / (k_light * light.ratio))
         est = classify_vehicle(
             results, demand, main, light, k_main, k_light, cfg.maneuver.mu_cut,
             self._light_cut, abs_reported, cfg.classifier,
-            use_main=not doubt, use_light=not doubt and light_ready,
+            use_main=not doubt and speed_main,
+            use_light=not doubt and light_ready and speed_light,
         )
+        if not (speed_main and speed_light) and est.basis is None and est.plausible:
+            worst = sigma_main if not speed_main else sigma_light
+            est = replace(est, withheld=(
+                f"ground speed uncertain: {100.0 * worst:.2f} % of the speed, too much for "
+                f"the slip at µ {cfg.maneuver.mu_cut if not speed_main else self._light_cut}"))
         if est.friction_class is not FrictionClass.NOT_AVAILABLE or not est.plausible:
             self._last_vehicle = est
         self._last_demand = est.demand
@@ -603,7 +637,8 @@ class FrictionEstimator:
             self._demand_history.append((est.t_end, est.demand))
             self._history_version += 1
         # Classified first, calibrated after: a maneuver never vouches for itself.
-        admitted = clean and est.demand >= cfg.calibration.mu_cal and main is not None
+        admitted = (clean and est.demand >= cfg.calibration.mu_cal and main is not None
+                    and speed_main)
         changed = False
         if admitted and main is not None:
             certain = est.demand >= cfg.classifier.high_bound_mu

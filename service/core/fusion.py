@@ -98,6 +98,7 @@ class VehicleEstimate:
         unstable_wheels: the wheels that became unstable.
         n_points: points behind the ratio (sum over the used wheels).
         t_start, t_end: first and last point of the maneuver over all wheels, s.
+        withheld: why a ratio verdict was withheld, if it was.
     """
 
     friction_class: FrictionClass
@@ -116,6 +117,9 @@ class VehicleEstimate:
     n_points: int
     t_start: float
     t_end: float
+    withheld: str | None = None
+    """Why a ratio verdict was withheld although the fit exists (the ground speed was not
+    known well enough for the slip it measured), else ``None``."""
 
 
 def wheel_ratios(

@@ -1,0 +1,432 @@
+"""Ground speed without a free-rolling wheel: a Kalman observer fusing the car's longitudinal
+accelerometer with the wheel speeds (and, where one is on the bus, a GNSS or sensor speed).
+
+Slip needs the true ground speed v. The thesis takes it from two rear wheels that roll freely
+while only the front-left wheel brakes (eq. 2.2). A production car brakes every wheel, and the
+speed its ABS unit sends is computed from those same wheels, so during a brake it slips with
+them. The observer here carries v through a brake on the integrated accelerometer and learns the
+accelerometer's offset between brakes, from wheels that cannot be slipping much.
+
+Model (time from frame timestamps only; units m, s)::
+
+    states          x = [v, b]            ground speed (m/s), accelerometer offset (m/s²)
+    accelerometer   a_m = (1 + g·κ)·a + b + n_a
+    dynamics        dv/dt = a = (a_m − b) / (1 + g·κ)
+                    db/dt = w_b           (random walk)
+    measurement     z = v + n_z           trusted wheels' mean speed, a ground-speed sensor, GNSS
+
+``b`` holds the sensor's own offset *and* the road grade's g·sin(θ), which a body-fixed
+accelerometer also measures (a specific force): grade changes slowly, so it is a disturbance
+the random walk ``w_b`` follows between brakes. The car's pitch under braking or traction tilts
+the sensor by κ·a (κ, the body's pitch gradient, rad per m/s²; 1°/g ≈ 1.8·10⁻³): a quasi-static
+scale error (1 + g·κ) that is removed with the configured κ; what κ is not known to (a fraction
+``pitch_uncertainty`` of it) is accumulated as a *systematic* speed error (it adds up
+coherently over a brake, so it is summed linearly, not as variance) and reported in
+:attr:`GroundSpeedEstimate.sigma_mps` with the filter's own variance.
+
+The accelerometer value is held from one accelerometer frame to the next (zero-order hold);
+prediction runs to every measurement's timestamp. Without a fresh accelerometer value the
+observer only follows the measurements (acceleration unknown: large process noise), and while
+nothing is trusted its uncertainty grows until braking verdicts are withheld.
+
+Deterministic: the same calls in the same order give the same estimates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from service.config import WHEELS, EstimatorConfig
+
+__all__ = [
+    "GroundSpeedEstimate",
+    "GroundSpeedObserver",
+    "GroundSpeedSource",
+    "ObserverSettings",
+    "SourceSettings",
+    "make_ground_speed_source",
+]
+
+G = 9.80665
+"""Standard gravity, m/s²."""
+
+
+@dataclass(frozen=True, slots=True)
+class ObserverSettings:
+    """The observer's noise model and limits (see the module docstring for the model).
+
+    Attributes:
+        accel_noise_mps2: white noise of one accelerometer value, m/s² (RMS).
+        accel_period_s: the accelerometer's sample period, s (the noise's correlation time).
+        bias_walk_mps2_per_sqrt_s: random-walk rate of the offset b (sensor drift and road
+            grade changes), m/s²/√s.
+        initial_bias_mps2: standard deviation of b before anything was learned, m/s².
+        wheel_noise_mps: noise of one trusted-wheel speed measurement, m/s (RMS).
+        pitch_gradient_rad_per_mps2: κ, body pitch per unit longitudinal acceleration.
+        pitch_uncertainty: fraction of κ that is not known (0.3: κ within ±30 %).
+        max_accel_age_s: an accelerometer value older than this is not used.
+        unknown_accel_mps2: acceleration spread assumed while no accelerometer value is fresh
+            (the filter then follows its measurements), m/s².
+        gate_sigmas: a measurement further than this many standard deviations of its
+            innovation from the prediction is rejected (a slipping wheel).
+        max_rejections: consecutive rejected measurements after which the observer restarts
+            on the next measurement (it has lost track).
+    """
+
+    accel_noise_mps2: float = 0.05
+    accel_period_s: float = 0.01
+    bias_walk_mps2_per_sqrt_s: float = 0.003
+    initial_bias_mps2: float = 0.3
+    wheel_noise_mps: float = 0.03
+    pitch_gradient_rad_per_mps2: float = 0.0
+    pitch_uncertainty: float = 0.3
+    max_accel_age_s: float = 0.1
+    unknown_accel_mps2: float = 5.0
+    gate_sigmas: float = 5.0
+    max_rejections: int = 50
+
+
+@dataclass(frozen=True, slots=True)
+class GroundSpeedEstimate:
+    """The observer's ground speed at one instant.
+
+    Attributes:
+        t_s: the instant, s (frame time base).
+        v_mps: ground speed, m/s (≥ 0).
+        sigma_mps: its uncertainty, m/s (one standard deviation of the filter plus the
+            accumulated pitch-model error; see the module docstring).
+        bias_mps2: the learned accelerometer offset (sensor offset + grade), m/s².
+        accel_mps2: the acceleration used, offset and pitch removed, m/s² (NaN without a fresh
+            accelerometer value).
+        trusted: the measurement of this instant was used (wheels could not be slipping).
+    """
+
+    t_s: float
+    v_mps: float
+    sigma_mps: float
+    bias_mps2: float
+    accel_mps2: float
+    trusted: bool
+
+
+class GroundSpeedObserver:
+    """Two-state Kalman filter for ground speed and accelerometer offset (module docstring)."""
+
+    def __init__(self, settings: ObserverSettings) -> None:
+        self.settings = s = settings
+        self._scale = 1.0 / (1.0 + G * s.pitch_gradient_rad_per_mps2)
+        self._kappa_err = s.pitch_uncertainty * G * s.pitch_gradient_rad_per_mps2 * self._scale
+        # Integrated white accelerometer noise: variance σa²·τ per second of integration.
+        self._q_accel = s.accel_noise_mps2**2 * s.accel_period_s * self._scale**2
+        self._q_bias = s.bias_walk_mps2_per_sqrt_s**2
+        self._q_unknown = s.unknown_accel_mps2**2
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything (a new time base, a gap)."""
+        self._t: float | None = None
+        self._v = 0.0
+        self._b = 0.0
+        self._pvv = self._pvb = self._pbb = 0.0
+        self._sys = 0.0  # accumulated systematic (pitch-model) speed error, m/s
+        self._a_m: float | None = None
+        self._a_t = -math.inf
+        self._rejections = 0
+        self._started = False
+        self.updates = 0
+        """Measurements used since the last restart."""
+        self.rejected = 0
+        """Measurements rejected by the innovation gate since the last restart."""
+        self.bias_learned = False
+        """The offset has been observed (a trusted measurement came after accelerometer
+        values): until then the integrated accelerometer is not a ground speed."""
+
+    @property
+    def started(self) -> bool:
+        """A first measurement has set the speed."""
+        return self._started
+
+    # -- prediction --------------------------------------------------------------------------
+
+    def _accel(self, t: float) -> float | None:
+        a_m = self._a_m
+        if a_m is None or not -1e-9 <= t - self._a_t <= self.settings.max_accel_age_s:
+            return None
+        return a_m
+
+    def _predict(self, t: float) -> None:
+        t0 = self._t
+        if t0 is None:
+            self._t = t
+            return
+        dt = t - t0
+        if not dt > 0.0:
+            return
+        a_m = self._accel(t0)
+        pvv, pvb, pbb = self._pvv, self._pvb, self._pbb
+        if a_m is None:
+            # Acceleration unknown: the speed is a random walk with the spread of a car's
+            # acceleration; the offset is not observed.
+            self._pvv = pvv + self._q_unknown * dt * dt
+            self._pbb = pbb + self._q_bias * dt
+        else:
+            c = self._scale
+            a = (a_m - self._b) * c
+            self._v = max(0.0, self._v + a * dt)
+            # F = [[1, −c·dt], [0, 1]]; P ← F·P·Fᵀ + Q
+            cdt = c * dt
+            self._pvv = pvv - 2.0 * cdt * pvb + cdt * cdt * pbb + self._q_accel * dt
+            self._pvb = pvb - cdt * pbb
+            self._pbb = pbb + self._q_bias * dt
+            self._sys += self._kappa_err * abs(a) * dt
+        self._t = t
+
+    def on_accel(self, t_s: float, accel_mps2: float) -> None:
+        """An accelerometer value (forward positive, m/s², as the sensor reads it) at ``t_s``."""
+        if not math.isfinite(accel_mps2):
+            return
+        if self._t is not None and t_s < self._t:
+            self.reset()
+        self._predict(t_s)
+        self._a_m = accel_mps2
+        self._a_t = t_s
+
+    # -- measurements ------------------------------------------------------------------------
+
+    def measure(self, t_s: float, speed_mps: float, noise_mps: float) -> bool:
+        """A ground-speed measurement of the instant ``t_s`` (already aligned to it).
+
+        Returns whether it was used (``False``: rejected by the innovation gate)."""
+        if not (speed_mps >= 0.0 and math.isfinite(speed_mps)):
+            return False
+        if self._t is not None and t_s < self._t:
+            self.reset()
+        r = noise_mps * noise_mps
+        if not self._started:
+            self._t = t_s
+            self._v = speed_mps
+            self._pvv = r
+            self._pvb = 0.0
+            self._pbb = self.settings.initial_bias_mps2**2
+            self._sys = 0.0
+            self._started = True
+            self._rejections = 0
+            self.updates += 1
+            return True
+        self._predict(t_s)
+        innovation = speed_mps - self._v
+        s = self._pvv + r
+        gate = self.settings.gate_sigmas
+        spread = self._sys + math.sqrt(s)
+        if abs(innovation) > gate * spread:
+            self.rejected += 1
+            self._rejections += 1
+            if self._rejections >= self.settings.max_rejections:
+                self._started = False  # lost track: the next measurement starts afresh
+            return False
+        self._rejections = 0
+        kv = self._pvv / s
+        kb = self._pvb / s
+        self._v = max(0.0, self._v + kv * innovation)
+        self._b += kb * innovation
+        pvv, pvb, pbb = self._pvv, self._pvb, self._pbb
+        self._pvv = (1.0 - kv) * pvv
+        self._pvb = (1.0 - kv) * pvb
+        self._pbb = pbb - kb * pvb
+        self._sys *= 1.0 - kv
+        self.updates += 1
+        if self._a_m is not None:
+            self.bias_learned = True
+        return True
+
+    def estimate(self, t_s: float, trusted: bool = False) -> GroundSpeedEstimate | None:
+        """The speed at ``t_s`` (predicted from the last state; nothing changes), or ``None``
+        before a first measurement or on a time base older than the state."""
+        if not self._started or self._t is None or t_s < self._t - 1e-9:
+            return None
+        dt = max(0.0, t_s - self._t)
+        a_m = self._accel(self._t)
+        if a_m is None:
+            a = math.nan
+            v = self._v
+            pvv = self._pvv + self._q_unknown * dt * dt
+        else:
+            a = (a_m - self._b) * self._scale
+            v = max(0.0, self._v + a * dt)
+            pvv = self._pvv + self._q_accel * dt
+        sigma = math.sqrt(max(pvv, 0.0)) + self._sys
+        return GroundSpeedEstimate(t_s, v, sigma, self._b, a, trusted)
+
+    def advance(self, t_s: float) -> None:
+        """Run the prediction to ``t_s`` (a sample with nothing to measure)."""
+        if self._t is not None and t_s < self._t:
+            self.reset()
+            return
+        self._predict(t_s)
+
+
+DRIVEN_WHEELS: dict[str, tuple[int, ...]] = {"front": (0, 1), "rear": (2, 3), "all": (0, 1, 2, 3)}
+"""Wheel indices (fl, fr, rl, rr order) driven by each drive layout."""
+BRAKE_RELEASE_HOLD_S = 0.3
+"""After a brake (or inferred deceleration) ends, the wheels are trusted again only this much
+later: a released wheel spins back up to the ground speed within a few tenths of a second."""
+AXLE_AGREEMENT = (0.01, 0.1)
+"""Front and rear axle means must agree within 1 % + 0.1 m/s to be taken as the ground speed
+(one axle slipping); left and right may differ by a bend's geometry."""
+
+
+@dataclass(frozen=True, slots=True)
+class SourceSettings:
+    """Which wheels may give the ground speed, and the other measurements' noise.
+
+    Attributes:
+        braked: indices of the braked wheels (fl, fr, rl, rr = 0..3).
+        driven: indices of the driven wheels.
+        wheel_lag_s: how long before its frame a wheel speed was measured, s.
+        brake_decel_mps2: without a brake signal, a deceleration beyond this is braking.
+        drive_accel_mps2: without a drive signal, an acceleration beyond this is driving.
+        sensor_noise_mps: noise of an independent ground-speed sensor value, m/s.
+        gnss_noise_mps, gnss_latency_s: noise of a GNSS speed, m/s, and how old it is, s.
+    """
+
+    braked: tuple[int, ...]
+    driven: tuple[int, ...]
+    wheel_lag_s: float = 0.005
+    brake_decel_mps2: float = 0.6
+    drive_accel_mps2: float = 0.4
+    sensor_noise_mps: float = 0.03
+    gnss_noise_mps: float = 0.1
+    gnss_latency_s: float = 0.1
+
+
+class GroundSpeedSource:
+    """The observer fed from the bus: decides per wheel sample which wheels can be trusted.
+
+    A wheel is trusted when it can be slipping only a little: not braked while the brake is on
+    (or, without a brake signal, while the car decelerates beyond ``brake_decel_mps2``) and for
+    :data:`BRAKE_RELEASE_HOLD_S` after; not driven while the powertrain drives (pedal or torque
+    mapped; otherwise an acceleration beyond ``drive_accel_mps2``), and never a driven wheel
+    while an undriven one is available (it carries the traction slip of cruising). The trusted
+    wheels' mean, advanced by ``wheel_lag_s`` to its frame's instant, is the measurement, if
+    the axles agree (:data:`AXLE_AGREEMENT`). A four-wheel-braked, all-wheel-driven car under
+    power has no trusted wheel: the accelerometer alone carries the speed, and its uncertainty
+    grows until a verdict is withheld.
+    """
+
+    def __init__(self, observer: ObserverSettings, settings: SourceSettings) -> None:
+        self.observer = GroundSpeedObserver(observer)
+        self.settings = settings
+        self._braked = frozenset(settings.braked)
+        self._driven = frozenset(settings.driven)
+        self._undriven = tuple(i for i in range(4) if i not in self._driven)
+        self._untrusted_until = -math.inf
+        self.last: GroundSpeedEstimate | None = None
+        """The estimate at the latest wheel sample."""
+
+    def reset(self) -> None:
+        """A new time base: forget everything."""
+        self.observer.reset()
+        self._untrusted_until = -math.inf
+        self.last = None
+
+    def on_accel(self, t_s: float, accel_mps2: float) -> None:
+        """An accelerometer value, m/s² forward positive (sign and unit already applied)."""
+        self.observer.on_accel(t_s, accel_mps2)
+
+    def _advanced(self, t_s: float, z: float, age_s: float) -> float:
+        """``z`` measured ``age_s`` before ``t_s``, advanced to ``t_s``."""
+        est = self.observer.estimate(t_s)
+        if est is None or est.accel_mps2 != est.accel_mps2:
+            return z
+        return z + est.accel_mps2 * age_s
+
+    def on_sensor_speed(self, t_s: float, speed_mps: float) -> None:
+        """An independent ground-speed sensor's value at ``t_s``."""
+        self.observer.measure(t_s, speed_mps, self.settings.sensor_noise_mps)
+
+    def on_gnss(self, t_s: float, speed_mps: float) -> None:
+        """A GNSS speed received at ``t_s`` (measured ``gnss_latency_s`` before)."""
+        s = self.settings
+        obs = self.observer
+        if obs.started:
+            obs.advance(t_s)
+        obs.measure(t_s, self._advanced(t_s, speed_mps, s.gnss_latency_s), s.gnss_noise_mps)
+
+    def on_wheels(
+        self,
+        t_s: float,
+        wheels_mps: tuple[float, float, float, float],
+        braking: bool | None,
+        driving: bool | None,
+    ) -> GroundSpeedEstimate | None:
+        """One wheel sample: measure with the trusted wheels (if any), then the speed at
+        ``t_s``. ``braking``/``driving``: what the brake and powertrain signals say (``None``:
+        not mapped or stale, then inferred from the acceleration)."""
+        s = self.settings
+        obs = self.observer
+        if obs.started:
+            obs.advance(t_s)
+        prior = obs.estimate(t_s)
+        accel = prior.accel_mps2 if prior is not None else math.nan
+        if braking is None:
+            braking = accel == accel and accel < -s.brake_decel_mps2
+        if driving is None:
+            driving = accel == accel and accel > s.drive_accel_mps2
+        if braking:
+            self._untrusted_until = t_s + BRAKE_RELEASE_HOLD_S
+        braked_now = t_s < self._untrusted_until
+        usable = [i for i in range(4) if wheels_mps[i] == wheels_mps[i]
+                  and not (braked_now and i in self._braked)]
+        undriven = [i for i in usable if i not in self._driven]
+        trusted = undriven if undriven or driving else usable
+        used = False
+        if trusted:
+            z = self._axle_mean(wheels_mps, trusted)
+            if z is not None:
+                noise = obs.settings.wheel_noise_mps / math.sqrt(len(trusted))
+                used = obs.measure(t_s, self._advanced(t_s, z, s.wheel_lag_s), noise)
+        est = obs.estimate(t_s, used)
+        self.last = est
+        return est
+
+    @staticmethod
+    def _axle_mean(wheels: tuple[float, float, float, float], idx: list[int]) -> float | None:
+        """Mean speed of the wheels ``idx``; ``None`` when the front and rear axles disagree."""
+        front = [wheels[i] for i in idx if i < 2]
+        rear = [wheels[i] for i in idx if i >= 2]
+        if front and rear:
+            vf = sum(front) / len(front)
+            vr = sum(rear) / len(rear)
+            rel, absolute = AXLE_AGREEMENT
+            if abs(vf - vr) > rel * max(vf, vr) + absolute:
+                return None
+        return sum(wheels[i] for i in idx) / len(idx)
+
+
+def make_ground_speed_source(config: EstimatorConfig) -> GroundSpeedSource:
+    """The observer and wheel-trust rule for an estimator configuration."""
+    g = config.ground_speed
+    vehicle = config.vehicle
+    kappa = math.radians(vehicle.pitch_gradient_deg_per_g) / G
+    observer = ObserverSettings(
+        accel_noise_mps2=g.accel_noise_mps2,
+        accel_period_s=g.accel_period_s,
+        bias_walk_mps2_per_sqrt_s=g.bias_walk_mps2_per_sqrt_s,
+        initial_bias_mps2=g.initial_bias_mps2,
+        wheel_noise_mps=g.wheel_noise_mps,
+        pitch_gradient_rad_per_mps2=kappa,
+        pitch_uncertainty=g.pitch_uncertainty,
+        max_accel_age_s=max(0.1, 10.0 * g.accel_period_s),
+    )
+    source = SourceSettings(
+        braked=tuple(WHEELS.index(w) for w in config.braking.braked_wheels),
+        driven=DRIVEN_WHEELS[vehicle.drive],
+        wheel_lag_s=config.velocity.wheel_speed_lag_s,
+        brake_decel_mps2=g.brake_decel_mps2,
+        drive_accel_mps2=g.drive_accel_mps2,
+        sensor_noise_mps=g.sensor_noise_mps,
+        gnss_noise_mps=g.gnss_noise_mps,
+        gnss_latency_s=g.gnss_latency_s,
+    )
+    return GroundSpeedSource(observer, source)
