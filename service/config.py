@@ -136,7 +136,11 @@ class GroundSpeedConfig(_Model):
     """RMS noise of one accelerometer value, m/s²."""
     accel_period_s: Annotated[float, Field(ge=0.001, le=0.5, allow_inf_nan=False)] = 0.01
     """The accelerometer's sample period, s."""
-    bias_walk_mps2_per_sqrt_s: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.01
+    accel_latency_s: Annotated[float, Field(ge=0, le=0.5, allow_inf_nan=False)] = 0.025
+    """How far the accelerometer's value lags the car (its filter, plus half a sample), s:
+    the integrated speed is advanced by it (uncorrected, 20 ms at 0.4 g is 0.08 m/s, a third
+    of the slip measured at µ 0.4 and 25 m/s)."""
+    bias_walk_mps2_per_sqrt_s: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.005
     """How fast the offset (sensor drift and road grade together) may wander, m/s²/√s. Hilly
     roads need more (grade changes are offset changes to a body-fixed sensor)."""
     initial_bias_mps2: Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)] = 0.3
@@ -162,7 +166,7 @@ class GroundSpeedConfig(_Model):
     """An accelerator pedal above this (the signal's unit, usually %) is driving."""
     torque_threshold_nm: Annotated[float, Field(ge=0, le=10000, allow_inf_nan=False)] = 30.0
     """A drive torque above this is driving, N·m."""
-    max_uncertainty_ratio: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.15
+    max_uncertainty_ratio: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.3
     """A brake whose ground-speed uncertainty exceeds this fraction of the slip speed it
     measures at µcut (|µcut|/k·v) gives no verdict."""
 

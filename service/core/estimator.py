@@ -533,11 +533,13 @@ class FrictionEstimator:
             for ch in self.channels:
                 mu_total += loads[ch.index]
             mu_total = -force / mu_total
+            # σ/v up to the instant the demand first reaches each tier's µcut (the fit there
+            # is what the tier's verdict reads; later points do not enter it).
             sig = self._sigma_rel
             gs = self._group_sigma
-            if mu_total <= self._cut_main and sig > gs[0]:
+            if self._group_demand < self._cut_main and sig > gs[0]:
                 gs[0] = sig
-            if mu_total <= self._cut_light and sig > gs[1]:
+            if self._group_demand < self._cut_light and sig > gs[1]:
                 gs[1] = sig
             held = min(mu_total, self._mu_tot1, self._mu_tot2)
             self._mu_tot2 = self._mu_tot1

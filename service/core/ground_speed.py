@@ -59,6 +59,11 @@ class ObserverSettings:
     Attributes:
         accel_noise_mps2: white noise of one accelerometer value, m/s² (RMS).
         accel_period_s: the accelerometer's sample period, s (the noise's correlation time).
+        accel_latency_s: how far the accelerometer value lags the car (the sensor cluster's
+            filter plus half a sample of hold), s. The integrated speed lags by as much, an
+            error of a·latency that grows with the deceleration, i.e. with µ, which would tilt
+            the slip-µ line (20 ms at 0.4 g: 0.08 m/s, a third of the slip at µ 0.4 and
+            25 m/s); speeds are compared and given out advanced by it.
         bias_walk_mps2_per_sqrt_s: random-walk rate of the offset b (sensor drift and road
             grade changes), m/s²/√s.
         initial_bias_mps2: standard deviation of b before anything was learned, m/s².
@@ -76,6 +81,7 @@ class ObserverSettings:
 
     accel_noise_mps2: float = 0.05
     accel_period_s: float = 0.01
+    accel_latency_s: float = 0.025
     bias_walk_mps2_per_sqrt_s: float = 0.003
     initial_bias_mps2: float = 0.3
     wheel_noise_mps: float = 0.03
@@ -121,6 +127,7 @@ class GroundSpeedObserver:
         self._q_accel = s.accel_noise_mps2**2 * s.accel_period_s * self._scale**2
         self._q_bias = s.bias_walk_mps2_per_sqrt_s**2
         self._q_unknown = s.unknown_accel_mps2**2
+        self._latency = s.accel_latency_s
         self.reset()
 
     def reset(self) -> None:
@@ -215,7 +222,10 @@ class GroundSpeedObserver:
             self.updates += 1
             return True
         self._predict(t_s)
-        innovation = speed_mps - self._v
+        # The state is the speed of t − latency (the accelerometer's lag): delay z to it.
+        a_m = self._accel(t_s)
+        lead = 0.0 if a_m is None else (a_m - self._b) * self._scale * self._latency
+        innovation = speed_mps - lead - self._v
         s = self._pvv + r
         gate = self.settings.gate_sigmas
         spread = self._sys + math.sqrt(s)
@@ -253,7 +263,7 @@ class GroundSpeedObserver:
             pvv = self._pvv + self._q_unknown * dt * dt
         else:
             a = (a_m - self._b) * self._scale
-            v = max(0.0, self._v + a * dt)
+            v = max(0.0, self._v + a * (dt + self._latency))
             pvv = self._pvv + self._q_accel * dt
         sigma = math.sqrt(max(pvv, 0.0)) + self._sys
         return GroundSpeedEstimate(t_s, v, sigma, self._b, a, trusted)
@@ -412,6 +422,7 @@ def make_ground_speed_source(config: EstimatorConfig) -> GroundSpeedSource:
     observer = ObserverSettings(
         accel_noise_mps2=g.accel_noise_mps2,
         accel_period_s=g.accel_period_s,
+        accel_latency_s=g.accel_latency_s,
         bias_walk_mps2_per_sqrt_s=g.bias_walk_mps2_per_sqrt_s,
         initial_bias_mps2=g.initial_bias_mps2,
         wheel_noise_mps=g.wheel_noise_mps,

@@ -21,6 +21,13 @@ import numpy as np
 
 from service.sim.frames import FrameBuilder
 from service.sim.maneuver import BrakeManeuver, Program
+from service.sim.motion_sensors import (
+    Accelerometer,
+    AccelerometerConfig,
+    GnssConfig,
+    GnssReceiver,
+    GradeProfile,
+)
 from service.sim.sensors import (
     FaultConfig,
     FaultInjector,
@@ -36,6 +43,9 @@ from service.sim.tire import TireCurve, regression_slope
 from service.sim.vehicle import G, LoadTransfer, VehicleParams, resistance_n
 
 WHEEL_NAMES = ("fl", "fr", "rl", "rr")
+DRIVEN = {"front": (0, 1), "rear": (2, 3), "all": (0, 1, 2, 3)}
+PEDAL_FULL_MU = 0.35
+"""Traction force (as a fraction of the car's weight) the pedal's full travel asks for."""
 T0_DEFAULT = 1767225600.0  # 2026-01-01 00:00:00 UTC: log timestamps look like a real capture
 
 
@@ -55,8 +65,11 @@ class SimulationConfig:
     abs_threshold: float = 0.97      # ABS engages at this fraction of the tire's peak µ
     abs_frequency_hz: float = 8.0
     wheel_period_s: float = 0.010
-    slow_period_s: float = 0.020     # VehicleSpeed and BrakeStatus
+    slow_period_s: float = 0.020     # VehicleSpeed, BrakeStatus and Powertrain
     end_cruise_s: float = 2.0
+    accelerometer: AccelerometerConfig = field(default_factory=AccelerometerConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
+    grade: GradeProfile = field(default_factory=GradeProfile)
 
 
 @dataclass
@@ -113,6 +126,15 @@ class Simulator:
         self.jitter = ReceiveJitter(cfg.jitter, self.rng)
         self.frames = FrameBuilder()
         self.load = LoadTransfer(p)
+        # The production car's sensors draw from a stream of their own: the other programs
+        # keep exactly the numbers they always drew.
+        motion_rng = np.random.default_rng([seed, 0xACCE1])
+        self.accelerometer = Accelerometer(cfg.accelerometer, motion_rng)
+        self.gnss = GnssReceiver(cfg.gnss, motion_rng, cfg.step_s)
+        self.grade_phases = cfg.grade.phases(motion_rng)
+        self._reported: list[float | str] = []
+        self._pedal = 0.0
+        self._torque = 0.0
         self.truth: list[ManeuverTruth] = []
         self.sim_time_s = 0.0
         self.series: list[tuple[float, float, float]] | None = [] if record_series else None
@@ -135,6 +157,13 @@ class Simulator:
         seq = 0
         next_wheel = cfg.wheel_period_s
         next_slow = cfg.slow_period_s
+        next_gnss = cfg.gnss.period_s
+        next_accel = cfg.accelerometer.period_s
+        motion = self.program.motion_sensors
+        hilly = self.program.hilly
+        driven = DRIVEN[self.program.drive]
+        x = 0.0
+        grade = 0.0
         brake_state = (False, 0.0, False)  # pressed, pressure, ABS
         style = self.program.style
         shares = self.program.brake_share
@@ -156,7 +185,8 @@ class Simulator:
                     target_v: float | None, tire: TireCurve | None,
                     truth: ManeuverTruth | None) -> None:
             """Integrate for ``duration`` s (braking with ``demand_of(tau)``, or driving)."""
-            nonlocal t, v, accel, next_wheel, next_slow, brake_state
+            nonlocal t, v, accel, next_wheel, next_slow, next_gnss, next_accel, brake_state
+            nonlocal x, grade
             tau = 0.0
             abs_phase = 0.0
             abs_on = False
@@ -191,18 +221,23 @@ class Simulator:
                     abs_on = abs_now
                     pressure = 120.0 * demand
                     fx = sum(forces)
+                    self._pedal = 0.0
+                    self._torque = 0.0
                 else:
-                    # Drive: front-wheel traction to reach / hold the target speed.
-                    res = resistance_n(p, v)
+                    # Drive: traction on the driven axle(s) to reach / hold the target speed.
+                    res = resistance_n(p, v, grade)
                     want = res
                     if target_v is not None and v < target_v:
                         want = res + style.traction_mu * p.mass_kg * G * 0.5
-                    mu_f = want / (loads[0] + loads[1])
+                    mu_f = want / sum(loads[i] for i in driven)
                     # (no tire after the last maneuver: a nominal dry slope is close enough)
                     s_f = (tire.slip_for_mu(mu_f) or 0.0) if tire is not None else mu_f / 30.0
-                    slips[0] = slips[1] = s_f
+                    for i in driven:
+                        slips[i] = s_f
                     fx = want
-                accel = (fx - resistance_n(p, v)) / p.mass_kg
+                    self._pedal = 100.0 * max(0.0, want) / (PEDAL_FULL_MU * p.mass_kg * G)
+                    self._torque = want * p.radius_m[0]
+                accel = (fx - resistance_n(p, v, grade)) / p.mass_kg
                 v_new = max(0.0, v + accel * dt)
                 t_new = t + dt
                 radius = self.true_radius
@@ -210,6 +245,15 @@ class Simulator:
                 for sensor, w0, w1 in zip(self.sensors, omegas, new_omegas, strict=True):
                     sensor.advance(t, t_new, w0, w1)
                 omegas[:] = new_omegas
+                if motion:
+                    xfer = self.load.transfer_n
+                    a_eq = -xfer * p.wheelbase_m / (p.mass_kg * p.cg_height_m)
+                    self.accelerometer.step(dt, accel, grade,
+                                            self.accelerometer.pitch_rad(a_eq))
+                    self.gnss.step(v_new)
+                if hilly:
+                    x += 0.5 * (v + v_new) * dt
+                    grade = cfg.grade.grade(x, self.grade_phases)
                 t, v = t_new, v_new
                 brake_state = (demand > 0.0, pressure, abs_on)
                 while next_wheel <= t + 1e-12:
@@ -220,6 +264,14 @@ class Simulator:
                 while next_slow <= t + 1e-12:
                     self._slow_frames(next_slow, v, brake_state, emit)
                     next_slow += cfg.slow_period_s
+                if motion:
+                    while next_accel <= t + 1e-12:
+                        emit(next_accel + 0.002,
+                             self.frames.vehicle_accel(0.0, self.accelerometer.read()))
+                        next_accel += cfg.accelerometer.period_s
+                    while next_gnss <= t + 1e-12:
+                        emit(next_gnss + 0.003, self.frames.gnss_speed(0.0, self.gnss.read()))
+                        next_gnss += cfg.gnss.period_s
                 tau += dt
                 if demand_of is not None and v < style.min_speed_after_brake_mps:
                     break
@@ -262,16 +314,24 @@ class Simulator:
             if out is None:
                 return  # the whole frame is lost
             speeds.append(out)
+        self._reported = speeds
         emit(t, self.frames.wheel_speeds(0.0, speeds))
 
     def _slow_frames(self, t: float, v: float, brake: tuple[bool, float, bool],
                      emit: Callable[[float, can.Message], None]) -> None:
-        if self.program.ground_speed_sensor:
+        if self.program.abs_reference_speed:
+            # The ABS unit's reference speed: the mean of the wheel speeds it last reported.
+            values = [w for w in self._reported if not isinstance(w, str)]
+            if values:
+                emit(t, self.frames.vehicle_speed(0.0, sum(values) / len(values)))
+        elif self.program.ground_speed_sensor:
             out = self.faults.apply(t, "VehicleSpeed", self.ground.measure(v))
             if out is not None:
                 emit(t, self.frames.vehicle_speed(0.0, out))
         pressed, pressure, abs_active = brake
         emit(t + 0.0005, self.frames.brake_status(0.0, pressed, pressure, abs_active))
+        if self.program.motion_sensors:
+            emit(t + 0.001, self.frames.powertrain(0.0, self._pedal, self._torque))
 
     def _truth(self, m: BrakeManeuver, t_start: float, tire: TireCurve) -> ManeuverTruth:
         wheels = [WHEEL_NAMES[i] for i in range(4) if self.program.brake_share[i] > 0.0]

@@ -1,6 +1,7 @@
 """CAN frames of the simulated car, encoded with the project DBC through cantools exactly as a
 real ECU's frames are described: ``WheelSpeeds`` (10 ms), ``VehicleSpeed`` (20 ms, E2E CRC,
-alive counter, qualifier) and ``BrakeStatus`` (20 ms, E2E CRC, alive counter)."""
+alive counter, qualifier), ``BrakeStatus`` (20 ms, E2E CRC, alive counter), and on a production
+car ``VehicleAccel`` (10 ms), ``Powertrain`` (20 ms) and ``GnssSpeed`` (100 ms)."""
 
 from __future__ import annotations
 
@@ -22,6 +23,9 @@ class FrameBuilder:
         self._wheels = db.get_message_by_name("WheelSpeeds")
         self._speed = db.get_message_by_name("VehicleSpeed")
         self._brake = db.get_message_by_name("BrakeStatus")
+        self._accel = db.get_message_by_name("VehicleAccel")
+        self._powertrain = db.get_message_by_name("Powertrain")
+        self._gnss = db.get_message_by_name("GnssSpeed")
         self._speed_id = int(self._speed.dbc.attributes["E2EDataID"].value)
         self._brake_id = int(self._brake.dbc.attributes["E2EDataID"].value)
         self._speed_counter = 0
@@ -65,3 +69,22 @@ class FrameBuilder:
         self._brake_counter = (self._brake_counter + 1) % 15
         data[0] = e2e_crc8(self._brake.frame_id, data, 0, self._brake_id)
         return self._message(t, self._brake.frame_id, bytes(data))
+
+    def vehicle_accel(self, t: float, accel_mps2: float) -> can.Message:
+        """``VehicleAccel``: the longitudinal accelerometer, m/s² forward positive."""
+        data = self._accel.encode({"LongAccel": min(max(accel_mps2, -20.0), 20.0)},
+                                  strict=False)
+        return self._message(t, self._accel.frame_id, data)
+
+    def powertrain(self, t: float, pedal_pct: float, torque_nm: float) -> can.Message:
+        """``Powertrain``: accelerator pedal, %, and drive torque at the wheels, N·m."""
+        data = self._powertrain.encode({
+            "AccelPedal": min(max(pedal_pct, 0.0), 100.0),
+            "DriveTorque": min(max(torque_nm, -10000.0), 10000.0),
+        }, strict=False)
+        return self._message(t, self._powertrain.frame_id, data)
+
+    def gnss_speed(self, t: float, v_mps: float) -> can.Message:
+        """``GnssSpeed``: speed over ground, m/s."""
+        data = self._gnss.encode({"GnssSpeed": min(max(v_mps, 0.0), 655.0)}, strict=False)
+        return self._message(t, self._gnss.frame_id, data)

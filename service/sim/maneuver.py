@@ -14,6 +14,7 @@ from typing import Literal
 from service.sim.surface import SurfaceSample
 
 BrakeMode = Literal["front_left", "four_wheel"]
+DriveLayout = Literal["front", "rear", "all"]
 
 
 @dataclass(frozen=True)
@@ -78,5 +79,15 @@ class Program:
     ground_speed_sensor: bool
     style: DrivingStyle = DrivingStyle()
     wheel_stiffness: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    drive: DriveLayout = "front"
+    """Driven axle(s): traction between brakes goes through these wheels."""
+    abs_reference_speed: bool = False
+    """``VehicleSpeed`` carries the ABS unit's reference speed, the mean of the four reported
+    wheel speeds (it slips with them), instead of an independent sensor's value."""
+    motion_sensors: bool = False
+    """The bus also carries ``VehicleAccel`` (10 ms), ``Powertrain`` (20 ms) and ``GnssSpeed``
+    (100 ms): :mod:`service.sim.motion_sensors`."""
+    hilly: bool = False
+    """The road has grade (:class:`service.sim.motion_sensors.GradeProfile`)."""
     """Per-wheel factor on the tyre's stiffness (fl, fr, rl, rr): different tyres or
     pressures front and rear. The truth's k is that of the front-left tyre."""

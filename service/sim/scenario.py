@@ -14,6 +14,10 @@
   12-32 m/s, so that many brakes are light.
 - ``swap``: the same car; after 40 % of the drive its tyres are swapped for a set 30 % softer
   (winter tyres), dry and soapy blocks on both sets.
+- ``production``: the ``fourwheel`` car as it comes from the factory: no independent speed
+  sensor (``VehicleSpeed`` carries the ABS unit's mean wheel speed, which slips with the
+  wheels), a longitudinal accelerometer with offset, noise, grade and pitch in it, a GNSS speed
+  at 10 Hz, 100 ms late, accelerator pedal and drive torque, front-wheel drive, a hilly road.
 """
 
 from __future__ import annotations
@@ -143,6 +147,18 @@ def fourwheel(n: int | None, rng: np.random.Generator) -> Program:
                    wheel_stiffness=tyres)
 
 
+def production(n: int | None, rng: np.random.Generator) -> Program:
+    """A production car with no independent speed sensor: four braked wheels, front-wheel
+    drive, the ABS unit's wheel-based reference speed on ``VehicleSpeed``, the accelerometer,
+    the powertrain and a GNSS speed on the bus, a hilly road."""
+    count = 60 if n is None else n
+    shares, tyres = _production_car(rng)
+    maneuvers = _blocks(count, rng, ("wet", "soapy", "soapy"), lambda i: 1.0)
+    return Program("production", tuple(maneuvers), "four_wheel", shares, False,
+                   wheel_stiffness=tyres, drive="front", abs_reference_speed=True,
+                   motion_sensors=True, hilly=True)
+
+
 SWAP_AT = 0.4
 """Fraction of the ``swap`` drive after which the tyres change."""
 SWAP_FACTOR = 0.7
@@ -164,6 +180,7 @@ SCENARIOS: dict[str, Callable[[int | None, np.random.Generator], Program]] = {
     "drift": drift,
     "fourwheel": fourwheel,
     "swap": swap,
+    "production": production,
 }
 
 MAX_MANEUVERS = 100_000
