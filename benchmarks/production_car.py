@@ -40,12 +40,15 @@ from service.sim.drive import SimulationConfig, Simulator  # noqa: E402
 from service.sim.maneuver import Program  # noqa: E402
 from service.sim.scenario import build_program  # noqa: E402
 from service.sim.sensors import GroundSpeedSensorConfig  # noqa: E402
-from service.sim.truth import REPLAY_CONFIGS  # noqa: E402
+from service.sim.truth import replay_config  # noqa: E402
 
-PROGRAMS = ("thesis", "mixed", "fourwheel", "drift", "swap")
-LIMITS = {"thesis": 0.05, "mixed": 0.05, "fourwheel": 0.05, "drift": 0.10, "swap": 0.10}
+PROGRAMS = ("thesis", "mixed", "fourwheel", "drift", "swap", "production")
+LIMITS = {"thesis": 0.05, "mixed": 0.05, "fourwheel": 0.05, "drift": 0.10, "swap": 0.10,
+          "production": 0.10}
 """Misclassification targets per program; every program: 0 dangerous, coverage ≥ 90 %."""
 COVERAGE_TARGET = 0.90
+COVERAGE_TARGETS = {"production": 0.70}
+"""Programs whose coverage target is not ``COVERAGE_TARGET``."""
 AFTER_CHANGE_TARGET = 5
 DESIGN = """## How the vehicle verdict is formed, and why
 
@@ -78,6 +81,7 @@ TARGETS = {
     "fourwheel": "≤ 5 %, 0 dangerous, coverage ≥ 90 %",
     "drift": "≤ 10 %, 0 dangerous, coverage ≥ 90 %",
     "swap": "≤ 10 %, ≤ 5 wrong after the change, 0 dangerous, coverage ≥ 90 %",
+    "production": "≤ 10 %, 0 dangerous, coverage ≥ 70 %",
 }
 VARIANTS: dict[str, tuple[str, dict[str, dict[str, Any]]]] = {
     "light tier off": ("brakes below µcut 0.4 get no verdict",
@@ -115,7 +119,7 @@ def run_program(name: str, n: int, seed: int, variants: bool, quiet: bool = Fals
     t0 = time.perf_counter()
     drive = simulate_quiet(program, seed) if quiet else rt.simulate(program, seed)
     sim_s = time.perf_counter() - t0
-    cfg_path = Path(REPLAY_CONFIGS[program.brake_mode])
+    cfg_path = Path(replay_config(program))
     base = load_config(REPO / cfg_path)
     truth = [m.to_json() for m in drive.truth]
     scores: dict[str, Score] = {}
@@ -162,11 +166,12 @@ def shortfalls(name: str, s: Score) -> list[str]:
     out.append(f"{s.dangerous} dangerous" + (" (target 0 met)" if s.dangerous == 0
                                              else ", target 0 MISSED"))
     cov = s.coverage
-    if cov is not None and cov < COVERAGE_TARGET:
+    target = COVERAGE_TARGETS.get(name, COVERAGE_TARGET)
+    if cov is not None and cov < target:
         out.append(f"coverage {pct(cov)}, target missed by "
-                   f"{100 * (COVERAGE_TARGET - cov):.1f} points")
+                   f"{100 * (target - cov):.1f} points")
     else:
-        out.append(f"coverage {pct(cov)} (target ≥ 90 %) met")
+        out.append(f"coverage {pct(cov)} (target ≥ {100 * target:.0f} %) met")
     for n in s.wrong_after_change():
         out.append(f"{n} wrong in the {AFTER_CHANGE} brakes after the change"
                    + (" (target ≤ 5 met)" if n <= AFTER_CHANGE_TARGET else

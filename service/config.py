@@ -143,6 +143,10 @@ class GroundSpeedConfig(_Model):
     bias_walk_mps2_per_sqrt_s: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.005
     """How fast the offset (sensor drift and road grade together) may wander, m/s²/√s. Hilly
     roads need more (grade changes are offset changes to a body-fixed sensor)."""
+    bias_rate_walk_mps3_per_sqrt_s: Annotated[
+        float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.002
+    """How fast the offset's trend may change, m/s³/√s: the trend carries a steadily changing
+    grade through a brake (0: no trend, the offset is held through the brake)."""
     initial_bias_mps2: Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)] = 0.3
     """Standard deviation of the offset before anything was learned, m/s²."""
     wheel_noise_mps: Annotated[float, Field(gt=0, le=2, allow_inf_nan=False)] = 0.03

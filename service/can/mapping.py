@@ -432,6 +432,36 @@ def build_input_mapping(
                         accel_key, gnss_key, drive_key, ground)
 
 
+def ground_speed_source(config: Config, mapping: InputMapping) -> str:
+    """One line on where the estimator's ground speed comes from with this mapping, and what
+    the estimator can do with it (``check-config`` prints it)."""
+    refs = config.estimator.velocity.reference_wheels
+    if refs:
+        return (f"ground speed: the free-rolling wheels {', '.join(refs)} (the thesis's "
+                "setup): braking verdicts on the braked wheels")
+    if mapping.acceleration_message is None:
+        return ("ground speed: the independent sensor can.velocity: braking verdicts on "
+                "every braked wheel")
+    extra = []
+    if mapping.velocity_message is not None and mapping.velocity_is_ground:
+        extra.append("can.velocity")
+    if mapping.gnss_message is not None:
+        extra.append("can.gnss_speed")
+    helpers = f", corrected by {' and '.join(extra)}" if extra else ""
+    drive = config.estimator.vehicle.drive
+    between = ("the undriven axle between brakes" if drive != "all" else
+               "all wheels while neither braking nor driving (all-wheel drive)")
+    signals = []
+    if mapping.brake_message is None:
+        signals.append("no brake signal: braking inferred from the deceleration")
+    if mapping.drive_message is None:
+        signals.append("no pedal/torque signal: driving inferred from the acceleration")
+    note = f" ({'; '.join(signals)})" if signals else ""
+    return (f"ground speed: the observer, can.acceleration integrated through each brake, its "
+            f"offset learned from {between}{helpers}: braking verdicts on every braked wheel, "
+            f"withheld when its uncertainty is too large for the slip{note}")
+
+
 OUTPUT_SIGNALS = (
     "RoadFrictionCrc", "RoadFrictionCounter", "FrictionQualifier", "FrictionClass", "SlipSlope",
     "ReferenceSlope", "FrictionDemand", "MuLowerBound", "EstimateAge", "CalibrationFill",

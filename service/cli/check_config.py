@@ -11,7 +11,7 @@ from typing import Any
 
 import yaml
 
-from service.can.mapping import build_input_mapping, build_output_spec
+from service.can.mapping import build_input_mapping, build_output_spec, ground_speed_source
 from service.io.config_file import load_config
 
 
@@ -37,8 +37,8 @@ def run(args: argparse.Namespace) -> int:
     filters = mapping.can_filters()
     warnings = [w for w in (mapping.database.warning, output.database.warning) if w]
     if args.json:
-        print(json.dumps({"config": data, "can_filters": filters, "warnings": warnings},
-                         indent=2))
+        print(json.dumps({"config": data, "can_filters": filters, "warnings": warnings,
+                          "ground_speed": ground_speed_source(config, mapping)}, indent=2))
     else:
         print(f"# {args.file}: valid", flush=True)
         for w in warnings:
@@ -49,5 +49,6 @@ def run(args: argparse.Namespace) -> int:
         )
         print(f"# inputs: {ids}; output: 0x{output.frame_id:X} ({output.name}) every "
               f"{output.cycle_s * 1000:g} ms, E2E data ID 0x{output.data_id:04X}")
+        print(f"# {ground_speed_source(config, mapping)}")
         print(yaml.safe_dump(data, sort_keys=False), end="")
     return 0

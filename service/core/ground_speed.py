@@ -9,17 +9,22 @@ accelerometer's offset between brakes, from wheels that cannot be slipping much.
 
 Model (time from frame timestamps only; units m, s)::
 
-    states          x = [v, b]            ground speed (m/s), accelerometer offset (m/s²)
+    states          x = [v, b, r]         ground speed (m/s), accelerometer offset (m/s²),
+                                          its rate of change (m/s³)
     accelerometer   a_m = (1 + g·κ)·a + b + n_a
     dynamics        dv/dt = a = (a_m − b) / (1 + g·κ)
-                    db/dt = w_b           (random walk)
+                    db/dt = r + w_b       (random walk plus a trend)
+                    dr/dt = w_r           (random walk)
     measurement     z = v + n_z           trusted wheels' mean speed, a ground-speed sensor, GNSS
 
 ``b`` holds the sensor's own offset *and* the road grade's g·sin(θ), which a body-fixed
 accelerometer also measures (a specific force): grade changes slowly, so it is a disturbance
-the random walk ``w_b`` follows between brakes. The car's pitch under braking or traction tilts
-the sensor by κ·a (κ, the body's pitch gradient, rad per m/s²; 1°/g ≈ 1.8·10⁻³): a quasi-static
-scale error (1 + g·κ) that is removed with the configured κ; what κ is not known to (a fraction
+that ``w_b`` follows between brakes, and ``r`` is its trend (on a road whose grade changes
+steadily, the trend learned before a brake carries the grade on through it: a constant offset
+error δb is a speed error δb·t that grows through the brake, i.e. with µ on a crescendo brake,
+which tilts the slip-µ line itself). The car's pitch under braking or traction tilts the sensor
+by κ·a (κ, the body's pitch gradient, rad per m/s²; 1°/g ≈ 1.8·10⁻³): a quasi-static scale
+error (1 + g·κ) that is removed with the configured κ; what κ is not known to (a fraction
 ``pitch_uncertainty`` of it) is accumulated as a *systematic* speed error (it adds up
 coherently over a brake, so it is summed linearly, not as variance) and reported in
 :attr:`GroundSpeedEstimate.sigma_mps` with the filter's own variance.
@@ -66,6 +71,8 @@ class ObserverSettings:
             25 m/s); speeds are compared and given out advanced by it.
         bias_walk_mps2_per_sqrt_s: random-walk rate of the offset b (sensor drift and road
             grade changes), m/s²/√s.
+        bias_rate_walk_mps3_per_sqrt_s: random-walk rate of the offset's trend r, m/s³/√s
+            (0: no trend state, the offset is a plain random walk).
         initial_bias_mps2: standard deviation of b before anything was learned, m/s².
         wheel_noise_mps: noise of one trusted-wheel speed measurement, m/s (RMS).
         pitch_gradient_rad_per_mps2: κ, body pitch per unit longitudinal acceleration.
@@ -83,6 +90,7 @@ class ObserverSettings:
     accel_period_s: float = 0.01
     accel_latency_s: float = 0.025
     bias_walk_mps2_per_sqrt_s: float = 0.003
+    bias_rate_walk_mps3_per_sqrt_s: float = 0.0
     initial_bias_mps2: float = 0.3
     wheel_noise_mps: float = 0.03
     pitch_gradient_rad_per_mps2: float = 0.0
@@ -126,6 +134,7 @@ class GroundSpeedObserver:
         # Integrated white accelerometer noise: variance σa²·τ per second of integration.
         self._q_accel = s.accel_noise_mps2**2 * s.accel_period_s * self._scale**2
         self._q_bias = s.bias_walk_mps2_per_sqrt_s**2
+        self._q_rate = s.bias_rate_walk_mps3_per_sqrt_s**2
         self._q_unknown = s.unknown_accel_mps2**2
         self._latency = s.accel_latency_s
         self.reset()
@@ -135,7 +144,9 @@ class GroundSpeedObserver:
         self._t: float | None = None
         self._v = 0.0
         self._b = 0.0
+        self._r = 0.0
         self._pvv = self._pvb = self._pbb = 0.0
+        self._pvr = self._pbr = self._prr = 0.0
         self._sys = 0.0  # accumulated systematic (pitch-model) speed error, m/s
         self._a_m: float | None = None
         self._a_t = -math.inf
@@ -172,20 +183,34 @@ class GroundSpeedObserver:
             return
         a_m = self._accel(t0)
         pvv, pvb, pbb = self._pvv, self._pvb, self._pbb
+        pvr, pbr, prr = self._pvr, self._pbr, self._prr
         if a_m is None:
             # Acceleration unknown: the speed is a random walk with the spread of a car's
-            # acceleration; the offset is not observed.
+            # acceleration; the offset is not observed (its trend still runs).
+            self._b += self._r * dt
             self._pvv = pvv + self._q_unknown * dt * dt
-            self._pbb = pbb + self._q_bias * dt
+            self._pbb = pbb + 2.0 * dt * pbr + dt * dt * prr + self._q_bias * dt
+            self._pbr = pbr + dt * prr
+            self._prr = prr + self._q_rate * dt
         else:
             c = self._scale
-            a = (a_m - self._b) * c
+            a = (a_m - self._b - 0.5 * self._r * dt) * c
             self._v = max(0.0, self._v + a * dt)
-            # F = [[1, −c·dt], [0, 1]]; P ← F·P·Fᵀ + Q
+            self._b += self._r * dt
+            # F = [[1, −c·dt, −c·dt²/2], [0, 1, dt], [0, 0, 1]]; P ← F·P·Fᵀ + Q
             cdt = c * dt
-            self._pvv = pvv - 2.0 * cdt * pvb + cdt * cdt * pbb + self._q_accel * dt
-            self._pvb = pvb - cdt * pbb
-            self._pbb = pbb + self._q_bias * dt
+            h = 0.5 * cdt * dt
+            avv = pvv - cdt * pvb - h * pvr
+            avb = pvb - cdt * pbb - h * pbr
+            avr = pvr - cdt * pbr - h * prr
+            abb = pbb + dt * pbr
+            abr = pbr + dt * prr
+            self._pvv = avv - cdt * avb - h * avr + self._q_accel * dt
+            self._pvb = avb + dt * avr
+            self._pvr = avr
+            self._pbb = abb + dt * abr + self._q_bias * dt
+            self._pbr = abr
+            self._prr = prr + self._q_rate * dt
             self._sys += self._kappa_err * abs(a) * dt
         self._t = t
 
@@ -214,8 +239,10 @@ class GroundSpeedObserver:
             self._t = t_s
             self._v = speed_mps
             self._pvv = r
-            self._pvb = 0.0
+            self._pvb = self._pvr = self._pbr = 0.0
             self._pbb = self.settings.initial_bias_mps2**2
+            self._r = 0.0
+            self._prr = 0.0
             self._sys = 0.0
             self._started = True
             self._rejections = 0
@@ -236,14 +263,20 @@ class GroundSpeedObserver:
                 self._started = False  # lost track: the next measurement starts afresh
             return False
         self._rejections = 0
-        kv = self._pvv / s
-        kb = self._pvb / s
+        pvv, pvb, pvr = self._pvv, self._pvb, self._pvr
+        kv = pvv / s
+        kb = pvb / s
+        kr = pvr / s
         self._v = max(0.0, self._v + kv * innovation)
         self._b += kb * innovation
-        pvv, pvb, pbb = self._pvv, self._pvb, self._pbb
-        self._pvv = (1.0 - kv) * pvv
-        self._pvb = (1.0 - kv) * pvb
-        self._pbb = pbb - kb * pvb
+        self._r += kr * innovation
+        # P ← P − K·(first row of P)
+        self._pvv = pvv - kv * pvv
+        self._pvb = pvb - kv * pvb
+        self._pvr = pvr - kv * pvr
+        self._pbb -= kb * pvb
+        self._pbr -= kb * pvr
+        self._prr -= kr * pvr
         self._sys *= 1.0 - kv
         self.updates += 1
         if self._a_m is not None:
@@ -262,7 +295,7 @@ class GroundSpeedObserver:
             v = self._v
             pvv = self._pvv + self._q_unknown * dt * dt
         else:
-            a = (a_m - self._b) * self._scale
+            a = (a_m - self._b - 0.5 * self._r * dt) * self._scale
             v = max(0.0, self._v + a * (dt + self._latency))
             pvv = self._pvv + self._q_accel * dt
         sigma = math.sqrt(max(pvv, 0.0)) + self._sys
@@ -424,6 +457,7 @@ def make_ground_speed_source(config: EstimatorConfig) -> GroundSpeedSource:
         accel_period_s=g.accel_period_s,
         accel_latency_s=g.accel_latency_s,
         bias_walk_mps2_per_sqrt_s=g.bias_walk_mps2_per_sqrt_s,
+        bias_rate_walk_mps3_per_sqrt_s=g.bias_rate_walk_mps3_per_sqrt_s,
         initial_bias_mps2=g.initial_bias_mps2,
         wheel_noise_mps=g.wheel_noise_mps,
         pitch_gradient_rad_per_mps2=kappa,

@@ -18,6 +18,16 @@ from service.sim.drive import ManeuverTruth
 from service.sim.maneuver import Program
 
 REPLAY_CONFIGS = {"front_left": "config.yaml", "four_wheel": "examples/four_wheel_braking.yaml"}
+"""The configuration to replay a program with, by brake mode (a car with a speed sensor)."""
+PRODUCTION_CONFIG = "examples/production_car.yaml"
+"""The configuration of a car without an independent speed sensor (the observer's)."""
+
+
+def replay_config(program: Program) -> str:
+    """The configuration (relative to the repository) that replays ``program``'s log."""
+    if program.motion_sensors and not program.ground_speed_sensor:
+        return PRODUCTION_CONFIG
+    return REPLAY_CONFIGS[program.brake_mode]
 
 
 def truth_document(program: Program, seed: int, truth: list[ManeuverTruth], t0: float,
@@ -28,7 +38,7 @@ def truth_document(program: Program, seed: int, truth: list[ManeuverTruth], t0: 
         "seed": seed,
         "maneuver_count": len(truth),
         "brake_mode": program.brake_mode,
-        "replay_config": REPLAY_CONFIGS[program.brake_mode],
+        "replay_config": replay_config(program),
         "t0": t0,
         "simulated_s": round(simulated_s, 3),
         "maneuvers": [m.to_json() for m in truth],
