@@ -17,11 +17,15 @@ estimator:
     drag_coefficient_kg_per_m: 0.55
     static_load_n: {fl: 4836.0, fr: 4836.0, rl: 3502.0, rr: 3502.0}
     effective_radius_m: {fl: 0.35, fr: 0.35, rl: 0.35, rr: 0.35}
+    drive: front                 # front-wheel drive (the AWD variant drives the rear on demand)
   sampling:
     period_s: 0.012              # WHEEL_SPEEDS arrives at about 83 Hz
     max_gap_s: 0.06
   velocity:
-    reference_wheels: []         # every wheel brakes: velocity from the SPEED signal
+    reference_wheels: []         # every wheel brakes: no wheel rolls freely
+  ground_speed:
+    accel_period_s: 0.012        # KINEMATICS arrives at about 83 Hz
+    bias_walk_mps2_per_sqrt_s: 0.02   # the minute is on San Francisco's hills
   braking:
     braked_wheels: [fl, fr, rl, rr]
     brake_share: {fl: 0.35, fr: 0.35, rl: 0.15, rr: 0.15}
@@ -33,9 +37,21 @@ can:
     fr: {message: WHEEL_SPEEDS, signal: WHEEL_SPEED_FR}
     rl: {message: WHEEL_SPEEDS, signal: WHEEL_SPEED_RL}
     rr: {message: WHEEL_SPEEDS, signal: WHEEL_SPEED_RR}
-  velocity: {message: SPEED, signal: SPEED}   # the car's speed (the mean of its wheel speeds)
+  # SPEED is the mean of the four wheel speeds (it slips with them): no ground speed while
+  # braking. The ground speed comes from the observer on the ESC's accelerometer, KINEMATICS
+  # ACCEL_X, which reads deceleration positive (sign -1): over the minute its integral
+  # against the wheel speeds' change fits dv = -0.95 * integral(ACCEL_X dt) in 2 s windows
+  # (correlation 0.85, the rest is grade), offset within 0.02 m/s^2 of zero (the observer
+  # learns the rest). The minute has no usable brake switch (PCM_CRUISE_2.BRAKE_PRESSED stays
+  # 0), so braking is inferred from the deceleration.
+  # Its DBC range [0, 65535] would drop every negative value: valid_range replaces it.
+  acceleration: {message: KINEMATICS, signal: ACCEL_X, sign: -1, valid_range: [-20, 20]}
+  drive: {message: GAS_PEDAL, accel_pedal: GAS_PEDAL}
+  velocity: {message: SPEED, signal: SPEED, kind: wheel_based}
   messages:
     WHEEL_SPEEDS: {cycle_time_s: 0.012}
+    KINEMATICS: {cycle_time_s: 0.012}
+    GAS_PEDAL: {cycle_time_s: 0.032}
     SPEED:
       cycle_time_s: 0.024
       checksum: {signal: CHECKSUM, algorithm: toyota}

@@ -375,6 +375,19 @@ class AccelerationSignalConfig(_Model):
     unit: Literal["m/s^2", "g"] | None = None
     sign: Literal[1, -1] = 1
     offset_mps2: Annotated[float, Field(ge=-5, le=5, allow_inf_nan=False)] = 0.0
+    valid_range: tuple[
+        Annotated[float, Field(ge=-100, le=100, allow_inf_nan=False)],
+        Annotated[float, Field(ge=-100, le=100, allow_inf_nan=False)],
+    ] | None = None
+    """Physical range of valid values in the signal's own unit and sign (default: the DBC's
+    range). For DBCs whose range is wrong for the signal: the RAV4's ``ACCEL_X`` says
+    [0, 65535] m/s², which would drop every negative reading."""
+
+    @model_validator(mode="after")
+    def _range_ordered(self) -> AccelerationSignalConfig:
+        if self.valid_range is not None and not self.valid_range[0] < self.valid_range[1]:
+            raise ValueError("valid_range must be [low, high] with low < high")
+        return self
 
 
 class DriveSignalsConfig(_Model):

@@ -57,6 +57,11 @@ class Recording:
     t: array[float] = field(default_factory=lambda: array("d"))
     v: array[float] = field(default_factory=lambda: array("d"))
     a: array[float] = field(default_factory=lambda: array("d"))
+    v_sigma: array[float] = field(default_factory=lambda: array("d"))
+    """The observer's uncertainty at each ``t`` (NaN without an observer)."""
+    wheel_min: array[float] = field(default_factory=lambda: array("d"))
+    wheel_max: array[float] = field(default_factory=lambda: array("d"))
+    """Slowest and fastest braked wheel at each ``t``, m/s."""
     maneuvers: list[ManeuverTrace] = field(default_factory=list)
     out_t: array[float] = field(default_factory=lambda: array("d"))
     out_class: array[int] = field(default_factory=lambda: array("b"))
@@ -209,6 +214,10 @@ class Replayer:
             rec.t.append(s.t_s)
             rec.v.append(s.velocity_mps)
             rec.a.append(s.accel_mps2)
+            sigma = s.velocity_sigma_mps
+            rec.v_sigma.append(math.nan if sigma is None else sigma)
+            rec.wheel_min.append(min(s.wheel_mps) if s.wheel_mps else math.nan)
+            rec.wheel_max.append(max(s.wheel_mps) if s.wheel_mps else math.nan)
 
     def _record_publish(self, frame: can.Message, c: FrameContent) -> None:
         rec = self.recording

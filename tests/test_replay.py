@@ -79,7 +79,9 @@ def test_simulated_drive_events_follow_the_contract(drive_run: Path) -> None:
 def test_simulated_drive_csv_has_every_sample(drive_run: Path) -> None:
     with (drive_run / "series.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert list(rows[0]) == ["t_s", "v_mps", "a_mps2", "force_n", "slip_fl", "mu_fl", "k_fl"]
+    assert list(rows[0]) == ["t_s", "v_mps", "a_mps2", "force_n", "slip_fl", "mu_fl", "k_fl",
+                             "v_sigma_mps", "wheel_fl_mps"]
+    assert all(r["v_sigma_mps"] == "" for r in rows)  # reference wheels: no observer
     # One row per wheel-speed frame, except while the 40-tap OFD warms up after each of the
     # drive's 5 filter (re)starts (its synthetic brakes start with a velocity step).
     assert 4000 - 5 * 40 <= len(rows) <= 4000 - 5 * 38
@@ -231,7 +233,8 @@ def test_rav4_minute_decodes_without_errors(rav4_run: tuple[Path, dict[str, obje
     assert summary["frames_read"] == 53800
     assert summary["dropped"] == {} and summary["invalid_values"] == {}
     assert summary["log_problems"] == 0
-    assert summary["mapped_accepted"] == summary["samples"] + 2487  # + every SPEED frame
+    # + every SPEED, KINEMATICS (accelerometer) and GAS_PEDAL frame
+    assert summary["mapped_accepted"] == summary["samples"] + 2487 + 4974 + 1890
 
 
 def test_rav4_minute_never_calls_the_road_slippery(

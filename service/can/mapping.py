@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import difflib
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -304,6 +304,9 @@ def build_input_mapping(
         entry = role_entry(acfg.message, "can.acceleration.message")
         if entry is not None:
             layout = _layout(entry["msg"], acfg.signal, "can.acceleration.signal", problems)
+            if layout is not None and acfg.valid_range is not None:
+                layout = replace(layout, minimum=acfg.valid_range[0],
+                                 maximum=acfg.valid_range[1])
             if layout is not None:
                 factor = _accel_factor(layout, acfg.unit, "can.acceleration.unit", problems)
                 entry["accel"] = ScaledSignal(layout, factor * acfg.sign)

@@ -79,6 +79,10 @@ class SampleTrace:
     mu: tuple[float, ...]
     k: tuple[float | None, ...]
     in_maneuver: tuple[bool, ...]
+    velocity_sigma_mps: float | None = None
+    """The ground speed's uncertainty (the observer's, one standard deviation), if known."""
+    wheel_mps: tuple[float, ...] = ()
+    """The braked wheels' circumferential speeds at ``t_s``, m/s."""
 
 
 @dataclass(frozen=True)
@@ -271,6 +275,8 @@ class FrictionEstimator:
         self._mu_tot1 = self._mu_tot2 = 0.0
         self._sigma_rel = 0.0
         """The ground speed's relative uncertainty σ/v at the latest sample."""
+        self._observed = False
+        """The ground speed comes with an uncertainty (the observer's)."""
         self._group_sigma = [0.0, 0.0]
         """Largest σ/v of the vehicle maneuver in progress while its demand was below the main
         and the light µcut (what the fit at each tier depends on)."""
@@ -401,6 +407,7 @@ class FrictionEstimator:
             self._reject(t_s, "bad_velocity")
             return None
         self._sigma_rel = velocity_sigma_mps / v if v > self._min_speed else math.inf
+        self._observed = velocity_sigma_mps > 0.0
         braked = []
         for ch in self.channels:
             w = wheel_speeds_mps[ch.index]
@@ -505,6 +512,7 @@ class FrictionEstimator:
         trace = self.trace
         slips: list[float | None] = []
         mus: list[float] = []
+        wheels: list[float] = []
         for ch in self.channels:
             wd = frac * ch.delay[0] + (1.0 - frac) * ch.delay[1]
             slip = wheel_slip(wd, vd, self._min_speed)
@@ -512,6 +520,7 @@ class FrictionEstimator:
             if trace is not None:
                 slips.append(slip)
                 mus.append(mu)
+                wheels.append(wd)
             if slip is None:  # too slow for a meaningful slip
                 result = ch.tracker.end(EndReason.LOW_SPEED)
             else:
@@ -554,7 +563,10 @@ class FrictionEstimator:
                 ch.tracker.live_estimate().k if act else None
                 for ch, act in zip(self.channels, active, strict=True)
             )
-            trace(SampleTrace(t_point, vd, accel, force, tuple(slips), tuple(mus), ks, active))
+            sigma = self._sigma_rel * vd if self._observed and math.isfinite(
+                self._sigma_rel) else None
+            trace(SampleTrace(t_point, vd, accel, force, tuple(slips), tuple(mus), ks, active,
+                              sigma, tuple(wheels)))
         return events
 
     def _finish(self, ch: WheelChannel, result: ManeuverResult) -> None:

@@ -3,8 +3,9 @@
 Columns: ``t_s`` (the sample's instant n − L, L the differentiator's lag; log time base),
 ``v_mps``, ``a_mps2`` (OFD estimate; braking is negative), ``force_n`` (total road force,
 eq. 5.2), then per braked wheel ``slip_<w>``, ``mu_<w>`` (both negative when braking) and
-``k_<w>`` (running fit of the maneuver in progress; empty outside one). Empty cells mean "not
-available".
+``k_<w>`` (running fit of the maneuver in progress; empty outside one), then ``v_sigma_mps``
+(the ground-speed observer's uncertainty; empty without an observer) and per braked wheel
+``wheel_<w>_mps`` (its circumferential speed at ``t_s``). Empty cells mean "not available".
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ class TimeseriesWriter:
         header = ["t_s", "v_mps", "a_mps2", "force_n"]
         for w in braked_wheels:
             header += [f"slip_{w}", f"mu_{w}", f"k_{w}"]
+        header.append("v_sigma_mps")
+        header += [f"wheel_{w}_mps" for w in braked_wheels]
         self._csv.writerow(header)
         self.rows = 0
 
@@ -37,6 +40,8 @@ class TimeseriesWriter:
         row = [f"{s.t_s:.6f}", _cell(s.velocity_mps), _cell(s.accel_mps2), _cell(s.force_n)]
         for slip, mu, k in zip(s.slip, s.mu, s.k, strict=True):
             row += [_cell(slip), _cell(mu), _cell(k)]
+        row.append(_cell(s.velocity_sigma_mps))
+        row += [_cell(w) for w in s.wheel_mps]
         self._csv.writerow(row)
         self.rows += 1
 

@@ -350,14 +350,25 @@ def class_timeline_figure(directory: Path, rec: Recording, origin: float) -> Fig
 
 
 def velocity_figure(directory: Path, rec: Recording, origin: float) -> FigureFile:
-    """``velocity.png``: velocity v and estimated acceleration a over time."""
-    name, title = "velocity.png", "Velocity and estimated acceleration"
+    """``velocity.png``: ground speed v (with the observer's ±2σ band where there is one)
+    against the braked wheels' speeds, and the estimated acceleration a, over time."""
+    name, title = "velocity.png", "Ground speed, wheel speeds and estimated acceleration"
     fig, (ax_v, ax_a) = _new_figure(2, height=4.5)
     n = min(len(rec.t), len(rec.v), len(rec.a))
     note = None
     if n:
         t = _series(rec.t, n) - origin
-        ax_v.plot(t, _series(rec.v, n), lw=0.7, color="#1f77b4")
+        v = _series(rec.v, n)
+        if len(rec.wheel_min) >= n:
+            ax_v.fill_between(t, _series(rec.wheel_min, n), _series(rec.wheel_max, n),
+                              color="#7f7f7f", alpha=0.35, lw=0, label="braked wheels")
+        if len(rec.v_sigma) >= n:
+            sig = _series(rec.v_sigma, n)
+            if (sig == sig).any():
+                ax_v.fill_between(t, v - 2 * sig, v + 2 * sig, color="#1f77b4", alpha=0.25,
+                                  lw=0, label="ground speed ±2σ")
+        ax_v.plot(t, v, lw=0.7, color="#1f77b4", label="ground speed")
+        ax_v.legend(fontsize=7, loc="best")
         ax_a.plot(t, _series(rec.a, n), lw=0.7, color="#d62728")
         ax_v.set_ylabel("v (m/s)")
         ax_a.set_ylabel("a (m/s²)")
