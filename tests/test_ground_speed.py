@@ -85,7 +85,8 @@ def test_pitch_scale_is_removed_and_its_uncertainty_reported() -> None:
     kappa = math.radians(1.0) / G  # 1°/g
     raw, raw_out = run_brake(NO_LAG, bias=0.0, decel=4.0, kappa=kappa)
     fixed, fixed_out = run_brake(
-        ObserverSettings(accel_latency_s=0.0, pitch_gradient_rad_per_mps2=kappa), bias=0.0, decel=4.0, kappa=kappa)
+        ObserverSettings(accel_latency_s=0.0, pitch_gradient_rad_per_mps2=kappa), bias=0.0,
+        decel=4.0, kappa=kappa)
     raw_err = raw_out[-1][2] - raw_out[-1][1]
     assert raw_err < -0.15  # the tilted sensor over-reads the deceleration by 1.7 %
     assert abs(fixed_out[-1][2] - fixed_out[-1][1]) < 0.03

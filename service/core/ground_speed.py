@@ -27,7 +27,8 @@ by κ·a (κ, the body's pitch gradient, rad per m/s²; 1°/g ≈ 1.8·10⁻³):
 error (1 + g·κ) that is removed with the configured κ; what κ is not known to (a fraction
 ``pitch_uncertainty`` of it) is accumulated as a *systematic* speed error (it adds up
 coherently over a brake, so it is summed linearly, not as variance) and reported in
-:attr:`GroundSpeedEstimate.sigma_mps` with the filter's own variance.
+:attr:`GroundSpeedEstimate.sigma_mps` together with the filter's own variance (the two are
+independent: root of the sum of squares).
 
 The accelerometer value is held from one accelerometer frame to the next (zero-order hold);
 prediction runs to every measurement's timestamp. Without a fresh accelerometer value the
@@ -255,7 +256,7 @@ class GroundSpeedObserver:
         innovation = speed_mps - lead - self._v
         s = self._pvv + r
         gate = self.settings.gate_sigmas
-        spread = self._sys + math.sqrt(s)
+        spread = math.sqrt(s + self._sys * self._sys)
         if abs(innovation) > gate * spread:
             self.rejected += 1
             self._rejections += 1
@@ -298,7 +299,8 @@ class GroundSpeedObserver:
             a = (a_m - self._b - 0.5 * self._r * dt) * self._scale
             v = max(0.0, self._v + a * (dt + self._latency))
             pvv = self._pvv + self._q_accel * dt
-        sigma = math.sqrt(max(pvv, 0.0)) + self._sys
+        # The filter's variance and the pitch model's error are independent.
+        sigma = math.sqrt(max(pvv, 0.0) + self._sys * self._sys)
         return GroundSpeedEstimate(t_s, v, sigma, self._b, a, trusted)
 
     def advance(self, t_s: float) -> None:
