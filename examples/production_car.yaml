@@ -2,7 +2,8 @@
 # "production" scenario): every wheel brakes and the speed the ABS unit sends is the mean of
 # those braked wheels, so the ground speed comes from the ground-speed observer instead: the
 # ESC's longitudinal accelerometer integrated through each brake, its offset (and the road's
-# grade) learned between brakes from the undriven rear wheels.
+# grade) learned between brakes from the undriven rear wheels. Accelerations give verdicts too
+# (the driven front wheels' slip slope against the free rear axle: the "traction" scenario).
 #   roadfriction simulate --scenario production --out production.log --truth production.json
 #   roadfriction replay production.log --config examples/production_car.yaml --truth production.json
 schema_version: 1
@@ -13,6 +14,8 @@ estimator:
     pitch_gradient_deg_per_g: 1.0
   velocity:
     reference_wheels: []         # no wheel rolls freely while braking
+  traction:
+    enabled: true                # verdicts while accelerating, from the driven front wheels
   braking:
     braked_wheels: [fl, fr, rl, rr]
     brake_share: {fl: 0.35, fr: 0.35, rl: 0.15, rr: 0.15}

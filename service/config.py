@@ -170,9 +170,11 @@ class GroundSpeedConfig(_Model):
     """An accelerator pedal above this (the signal's unit, usually %) is driving."""
     torque_threshold_nm: Annotated[float, Field(ge=0, le=10000, allow_inf_nan=False)] = 30.0
     """A drive torque above this is driving, N·m."""
-    max_uncertainty_ratio: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.3
+    max_uncertainty_ratio: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.5
     """A brake whose ground-speed uncertainty exceeds this fraction of the slip speed it
-    measures at µcut (|µcut|/k·v) gives no verdict."""
+    measures at µcut (|µcut|/k·v) gives no verdict. Chosen on the production program's tuning
+    drive (seed 1, 120 brakes): at 0.3 2 % misclassified with 55 % coverage, at 0.5 2.6 %
+    with 68 %, at 0.8 3.8 % with 70 % and a first dangerous error."""
 
 
 class BrakingConfig(_Model):
@@ -248,6 +250,55 @@ class ManeuverConfig(_Model):
             raise ValueError("mu_cut must exceed start_mu")
         if self.light_mu_cut is not None and not self.start_mu < self.light_mu_cut < self.mu_cut:
             raise ValueError("light_mu_cut must lie between start_mu and mu_cut")
+        return self
+
+
+class TractionConfig(_Model):
+    """Verdicts while driving: the slip slope of the driven wheels during an acceleration of a
+    two-wheel-drive car, whose undriven axle gives the ground speed (the thesis's "future
+    work"). The driven wheels carry the whole force F = m·a + drag + rolling resistance (eq.
+    5.2), shared equally (an open differential); µ and slip are positive. Demands reach only
+    0.1-0.3, so the tier has its own µcut and its own reference, calibrated from accelerations
+    made shortly after a braking verdict found the road HIGH. A traction verdict says REDUCED
+    (or, with ``high_ratio``, HIGH) and fuses with the braking verdicts into the one
+    published class (``basis`` "traction_ratio")."""
+
+    enabled: bool = False
+    """On: accelerations give verdicts too. Off by default, so that a configuration written
+    for braking keeps publishing exactly what it did; ``examples/production_car.yaml`` turns
+    it on. Not with reference wheels that are driven; on an all-wheel-drive car the ground
+    speed's uncertainty decides (the observer has no free axle while driving)."""
+    start_mu: Annotated[float, Field(gt=0, lt=0.5, allow_inf_nan=False)] = 0.07
+    """An acceleration starts when the driven wheels' µ rises above this (above cruising's
+    drag and rolling resistance, about 0.04-0.06)."""
+    end_mu: Annotated[float, Field(gt=0, lt=0.5, allow_inf_nan=False)] = 0.05
+    end_hold_s: Annotated[float, Field(ge=0, le=5, allow_inf_nan=False)] = 0.2
+    max_duration_s: Annotated[float, Field(gt=0.5, le=120, allow_inf_nan=False)] = 20.0
+    mu_cut: Annotated[float, Field(gt=0.05, lt=1.0, allow_inf_nan=False)] = 0.15
+    """µ at which the traction slope is read."""
+    min_mu_span: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.06
+    """The fitted points' µ must span this much (the traction range is narrow)."""
+    max_slip: Annotated[float, Field(gt=0.01, lt=1, allow_inf_nan=False)] = 0.15
+    max_slip_rate_per_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 2.0
+    reduced_ratio: Fraction = 0.85
+    """k/k*_traction at or below this is REDUCED."""
+    high_ratio: Annotated[float, Field(gt=0, lt=2, allow_inf_nan=False)] | None = None
+    """Above this an acceleration says HIGH; ``null`` (default): it never promises HIGH (an
+    acceleration proves no high µmax, and its fit spans a narrow µ range)."""
+    calibration_window_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 120.0
+    """An acceleration calibrates the traction reference only within this long after a
+    braking verdict found the road HIGH (and before any REDUCED verdict since)."""
+    k_star_factory: Annotated[float, Field(gt=1, lt=1000, allow_inf_nan=False)] | None = None
+    """The traction reference before calibration; ``null``: ``classifier.k_star_factory``."""
+
+    @model_validator(mode="after")
+    def _ordered(self) -> TractionConfig:
+        if self.end_mu > self.start_mu:
+            raise ValueError("end_mu must not exceed start_mu")
+        if self.mu_cut <= self.start_mu:
+            raise ValueError("mu_cut must exceed start_mu")
+        if self.high_ratio is not None and self.high_ratio <= self.reduced_ratio:
+            raise ValueError("high_ratio must be above reduced_ratio")
         return self
 
 
@@ -504,6 +555,7 @@ class EstimatorConfig(_Model):
     slip: SlipConfig = SlipConfig()
     rls: RLSConfig = RLSConfig()
     maneuver: ManeuverConfig = ManeuverConfig()
+    traction: TractionConfig = TractionConfig()
     classifier: ClassifierConfig = ClassifierConfig()
     calibration: CalibrationConfig = CalibrationConfig()
 

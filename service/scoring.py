@@ -167,6 +167,8 @@ def score(truth: Sequence[Mapping[str, Any]], events: Iterable[Mapping[str, Any]
     for ev in events:
         if ev.get("kind") != "vehicle" or ev.get("t_start") is None or ev.get("t_end") is None:
             continue
+        if ev.get("phase", "braking") != "braking":  # accelerations: score_traction
+            continue
         a, b = float(ev["t_start"]), float(ev["t_end"])
         best, best_overlap = -1, 0.0
         # The maneuvers around the event's start (truth is ordered).
@@ -217,3 +219,70 @@ def _bisect(xs: Sequence[float], x: float) -> int:
         else:
             hi = mid
     return lo
+
+
+@dataclass(frozen=True)
+class TractionScore:
+    """Accelerations against the truth's ``accelerations`` records.
+
+    Attributes:
+        accelerations: true accelerations scored (demand reached ≥ ``min_demand``).
+        verdicts: those with a traction verdict (an acceleration event overlapping them).
+        dry_reduced: dry accelerations (µmax ≥ ``HIGH_FRICTION``) called REDUCED/LOW, and
+            dry_total: the dry accelerations.
+        dangerous: lubricated accelerations called HIGH.
+        to_first: per lubricated block (consecutive lubricated accelerations), how many
+            accelerations it took until the first REDUCED/LOW traction verdict (``None``: none
+            in the block); the first acceleration of a block counts 1.
+    """
+
+    accelerations: int
+    verdicts: int
+    dry_reduced: int
+    dry_total: int
+    dangerous: int
+    to_first: list[int | None]
+
+
+def score_traction(accelerations: Sequence[Mapping[str, Any]],
+                   events: Iterable[Mapping[str, Any]], min_demand: float = 0.1
+                   ) -> TractionScore:
+    """Score the traction events (``phase`` "traction") against true accelerations
+    (``t_start``, ``t_end``, ``lubricated``, ``mu_max``, ``demand_reached``)."""
+    evs = [e for e in events if e.get("kind") == "vehicle" and e.get("phase") == "traction"
+           and e.get("t_start") is not None and e.get("t_end") is not None]
+    verdict_of: list[str] = []
+    for acc in accelerations:
+        a, b = float(acc["t_start"]), float(acc["t_end"]) + SLACK_S
+        best, best_ov = "not_available", 0.0
+        for e in evs:
+            ov = min(b, float(e["t_end"])) - max(a, float(e["t_start"]))
+            if ov > best_ov:
+                best, best_ov = str(e["friction_class"]), ov
+        verdict_of.append(best)
+    keep = [i for i, acc in enumerate(accelerations)
+            if float(acc.get("demand_reached", 0.0)) >= min_demand]
+    dry = [i for i in keep if not accelerations[i]["lubricated"]
+           and float(accelerations[i]["mu_max"]) >= HIGH_FRICTION]
+    to_first: list[int | None] = []
+    i = 0
+    while i < len(accelerations):
+        if not accelerations[i]["lubricated"]:
+            i += 1
+            continue
+        n, found = 0, None
+        while i < len(accelerations) and accelerations[i]["lubricated"]:
+            n += 1
+            if found is None and verdict_of[i] in ("reduced", "low"):
+                found = n
+            i += 1
+        to_first.append(found)
+    return TractionScore(
+        accelerations=len(keep),
+        verdicts=sum(1 for i in keep if verdict_of[i] != "not_available"),
+        dry_reduced=sum(1 for i in dry if verdict_of[i] in ("reduced", "low")),
+        dry_total=len(dry),
+        dangerous=sum(1 for i in keep if accelerations[i]["lubricated"]
+                      and verdict_of[i] == "high"),
+        to_first=to_first,
+    )

@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - start
     if args.truth is not None:
         write_truth(args.truth, truth_document(program, args.seed, truth, config.t0,
-                                               sim.sim_time_s))
+                                               sim.sim_time_s, sim.accelerations))
     doc_cfg = truth_document(program, args.seed, [], config.t0, 0.0)["replay_config"]
     print(f"simulated {len(truth)} maneuvers ({program.name}, seed {args.seed}): "
           f"{sim.sim_time_s:.1f} s of driving, {frames:,} frames in {wall:.2f} s "

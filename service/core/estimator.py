@@ -41,6 +41,7 @@ from service.core.fusion import (
     fuse,
     wheel_ratios,
 )
+from service.core.ground_speed import DRIVEN_WHEELS
 from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker
 from service.core.normal_force import make_load_transfer
 from service.core.reference import TierReference, WheelFactors
@@ -48,6 +49,7 @@ from service.core.regression import fit_slip_line
 from service.core.road_force import brake_shares
 from service.core.slip import wheel_slip
 from service.core.smoothing import local_poly_taps
+from service.core.traction import TractionEstimator
 
 MAX_SPEED_MPS = 150.0
 """Wheel and vehicle speeds outside [0, 150) m/s are sensor faults."""
@@ -248,6 +250,18 @@ class FrictionEstimator:
                     delay=deque(maxlen=self._delay + 1),
                 )
             )
+        self.traction: TractionEstimator | None = None
+        """Verdicts while driving (:mod:`service.core.traction`), when the car has an undriven
+        axle for the ground speed or the observer gives it."""
+        driven = DRIVEN_WHEELS[config.vehicle.drive]
+        refs = {WHEELS.index(w) for w in config.velocity.reference_wheels}
+        if config.traction.enabled and not refs & set(driven):  # a driven wheel is no reference
+            self.traction = TractionEstimator(config, driven, self._delay)
+        self._traction_idx = driven if self.traction is not None else ()
+        self._n_braked = len(self.channels)
+        self._high_at: float | None = None
+        """End of the latest braking verdict that found the road HIGH (``None`` once a
+        REDUCED/LOW verdict followed): accelerations soon after it calibrate traction."""
         cal = config.calibration
         wheels = [ch.wheel for ch in self.channels]
         self.reference = TierReference(
@@ -325,6 +339,8 @@ class FrictionEstimator:
         for ch in self.channels:
             ch.delay.clear()
             ch.tracker.abort()
+        if self.traction is not None:
+            self.traction.reset()
         self._group_records.clear()
         self._group_abs = False
         self._group_demand = 0.0
@@ -415,6 +431,12 @@ class FrictionEstimator:
                 self._reject(t_s, "bad_wheel_speed")
                 return None
             braked.append(w)
+        for i in self._traction_idx:
+            w = wheel_speeds_mps[i]
+            if not (w >= 0.0 and w < MAX_SPEED_MPS):
+                self._reject(t_s, "bad_wheel_speed")
+                return None
+            braked.append(w)
         v_prev = self._v_prev
         grid_t0 = self._grid_t0
         if v_prev is None or t_prev is None or grid_t0 is None:
@@ -481,8 +503,12 @@ class FrictionEstimator:
         # a speed sent at half the wheel rate.
         v += self._a_last * v_age
         self._v_delay.append(v)
-        for ch, w in zip(self.channels, braked, strict=True):
+        nb = self._n_braked
+        for ch, w in zip(self.channels, braked[:nb], strict=True):
             ch.delay.append(w)
+        traction = self.traction
+        if traction is not None:
+            traction.push(braked[nb:])
         smoother = self._smoother
         v_smooth = smoother.push(v) if smoother is not None else None
         dv = self._ofd.push(v)
@@ -557,6 +583,10 @@ class FrictionEstimator:
                 self._group_demand = held
         elif self._group_records:
             events = [self._finish_vehicle()]
+        if traction is not None and traction.step(t_point, vd, frac, force, loads,
+                                                  self._sigma_rel):
+            done = self._finish_traction(t_point)
+            events = [done] if events is None else [*events, done]
         if trace is not None:
             active = tuple(ch.tracker.demand > 0.0 for ch in self.channels)
             ks = tuple(
@@ -645,6 +675,10 @@ class FrictionEstimator:
                 f"the slip at µ {cfg.maneuver.mu_cut if not speed_main else self._light_cut}"))
         if est.friction_class is not FrictionClass.NOT_AVAILABLE or not est.plausible:
             self._last_vehicle = est
+        if est.friction_class is FrictionClass.HIGH:
+            self._high_at = est.t_end
+        elif est.friction_class in (FrictionClass.REDUCED, FrictionClass.LOW):
+            self._high_at = None
         self._last_demand = est.demand
         clean = est.plausible and not est.unstable_wheels and not abs_reported
         if clean and est.demand > 0.0:
@@ -691,6 +725,32 @@ class FrictionEstimator:
             self.on_vehicle(VehicleRecord(
                 est, tuple(results), refs, admitted, k_main, self.reference.k_star, changed,
                 tiers,
+            ))
+        return est
+
+    def _finish_traction(self, now: float) -> VehicleEstimate:
+        """An acceleration ended: its verdict joins the braking ones (the latest fresh one is
+        published), and it calibrates the traction reference soon after a HIGH brake."""
+        traction = self.traction
+        assert traction is not None
+        window = self.config.traction.calibration_window_s
+        allowed = self._high_at is not None and 0.0 <= now - self._high_at <= window
+        out = traction.finish(allowed)
+        est = out.estimate
+        if est.friction_class is not FrictionClass.NOT_AVAILABLE or not est.plausible:
+            self._last_vehicle = est
+        if est.friction_class in (FrictionClass.REDUCED, FrictionClass.LOW):
+            self._high_at = None
+        if est.plausible and not est.unstable_wheels and est.demand > 0.0:
+            self._demand_history.append((est.t_end, est.demand))
+            self._history_version += 1
+        if self.on_vehicle is not None:
+            tiers: dict[float, tuple[float, float] | None] = {
+                traction.mu_cut: (est.ratio, est.k_star) if est.ratio is not None else None,
+            }
+            self.on_vehicle(VehicleRecord(
+                est, out.results, out.k_refs, out.admitted, out.k_star_before,
+                out.k_star_after, False, tiers,
             ))
         return est
 
@@ -761,6 +821,8 @@ class FrictionEstimator:
             "light": self.light_reference.to_json_dict(),
             "factors": self.factors.to_json_dict(),
             "light_factors": self.light_factors.to_json_dict(),
+            **({"traction": self.traction.reference.to_json_dict(),
+                "traction_count": self.traction.count} if self.traction is not None else {}),
         }
 
     def restore_calibration(self, payload: dict[str, Any]) -> list[str]:
@@ -794,6 +856,14 @@ class FrictionEstimator:
                 part.load_json_dict(data)
             except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
                 warnings.append(f"{key} calibration is malformed ({exc})")
+        if self.traction is not None and "traction" in payload:  # absent before traction
+            try:
+                self.traction.reference.load_json_dict(payload["traction"])
+                count = payload.get("traction_count", 0)
+                if isinstance(count, int) and not isinstance(count, bool) and count >= 0:
+                    self.traction.count = count
+            except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+                warnings.append(f"traction calibration is malformed ({exc})")
         # Brake counts only grow: never behind the newest stored brake.
         for ref in (self.reference, self.light_reference):
             newest = ref.newest_at

@@ -120,6 +120,8 @@ class VehicleEstimate:
     withheld: str | None = None
     """Why a ratio verdict was withheld although the fit exists (the ground speed was not
     known well enough for the slip it measured), else ``None``."""
+    phase: str = "braking"
+    """"braking", or "traction" for an acceleration (:mod:`service.core.traction`)."""
 
 
 def wheel_ratios(

@@ -109,6 +109,27 @@ class ManeuverTruth:
         }
 
 
+@dataclass
+class AccelerationTruth:
+    """One acceleration back to speed (the truth file's ``accelerations`` record)."""
+
+    index: int
+    surface: str
+    lubricated: bool
+    mu_max: float
+    t_start: float
+    t_end: float = 0.0
+    demand_reached: float = 0.0
+    """Largest µ of the driven wheels (F over their load)."""
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object of the truth file."""
+        return {"index": self.index, "t_start": round(self.t_start, 6),
+                "t_end": round(self.t_end, 6), "surface": self.surface,
+                "lubricated": self.lubricated, "mu_max": round(self.mu_max, 6),
+                "demand_reached": round(self.demand_reached, 6)}
+
+
 class Simulator:
     """Runs a program; frames go to ``on_frame`` in timestamp order."""
 
@@ -136,6 +157,10 @@ class Simulator:
         self._pedal = 0.0
         self._torque = 0.0
         self.truth: list[ManeuverTruth] = []
+        self.accelerations: list[AccelerationTruth] = []
+        """Every acceleration back to speed, in order (the road of the brake after it)."""
+        self._traction_mu = self.program.style.traction_mu
+        self._accel_truth: AccelerationTruth | None = None
         self.sim_time_s = 0.0
         self.series: list[tuple[float, float, float]] | None = [] if record_series else None
         """With ``record_series``: (log time, true v in m/s, true a in m/s²) at every
@@ -228,8 +253,13 @@ class Simulator:
                     res = resistance_n(p, v, grade)
                     want = res
                     if target_v is not None and v < target_v:
-                        want = res + style.traction_mu * p.mass_kg * G * 0.5
+                        ramp = style.traction_ramp_s
+                        gain = min(1.0, tau / ramp) if ramp > 0.0 else 1.0
+                        want = res + gain * self._traction_mu * p.mass_kg * G * 0.5
                     mu_f = want / sum(loads[i] for i in driven)
+                    acc = self._accel_truth
+                    if acc is not None and target_v is not None and mu_f > acc.demand_reached:
+                        acc.demand_reached = mu_f
                     # (no tire after the last maneuver: a nominal dry slope is close enough)
                     s_f = (tire.slip_for_mu(mu_f) or 0.0) if tire is not None else mu_f / 30.0
                     for i in driven:
@@ -292,7 +322,17 @@ class Simulator:
                     for f in factors
                 ]
             # Back up to speed, cruise, then brake.
+            self._traction_mu = (m.traction_mu if m.traction_mu is not None
+                                 else self.program.style.traction_mu)
+            if v < m.v_start_mps - 0.5:
+                self._accel_truth = AccelerationTruth(
+                    n, m.surface.surface, SURFACES[m.surface.surface].lubricated,
+                    m.surface.mu_max, t0 + t)
             advance(120.0, None, m.v_start_mps, tire, None)
+            if self._accel_truth is not None:
+                self._accel_truth.t_end = t0 + t
+                self.accelerations.append(self._accel_truth)
+                self._accel_truth = None
             advance(m.cruise_s, None, None, tire, None)
             truth = self._truth(m, t0 + t, tire)
             advance(m.duration_s, m.demand, None, tire, truth)

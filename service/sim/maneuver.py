@@ -39,6 +39,9 @@ class BrakeManeuver:
     cruise_s: float = 2.0
     tyre_set: int = 0
     """Which set of tyres the car is on (a change of tyre starts a new set)."""
+    traction_mu: float | None = None
+    """Friction the driven wheels use to accelerate back to ``v_start_mps`` before this brake
+    (on this brake's road); ``None``: the program's :class:`DrivingStyle` value."""
 
     @property
     def duration_s(self) -> float:
@@ -65,6 +68,9 @@ class DrivingStyle:
     """How the car drives between maneuvers."""
 
     traction_mu: float = 0.15        # front-wheel friction used to accelerate back to speed
+    traction_ramp_s: float = 0.0
+    """Time over which the driver applies the traction (0: at once, as the thesis's programs
+    always did; a production driver's pedal takes about a second)."""
     min_speed_after_brake_mps: float = 8.0   # a brake ends early (released) below this speed
 
 

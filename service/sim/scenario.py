@@ -18,6 +18,9 @@
   sensor (``VehicleSpeed`` carries the ABS unit's mean wheel speed, which slips with the
   wheels), a longitudinal accelerometer with offset, noise, grade and pitch in it, a GNSS speed
   at 10 Hz, 100 ms late, accelerator pedal and drive torque, front-wheel drive, a hilly road.
+- ``traction``: the production car on dry and soapy blocks, every brake followed by an
+  acceleration back to speed on the same road; light brakes on soapy road, so that the
+  accelerations carry the evidence there (verdicts while driving, ``estimator.traction``).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from service.sim.maneuver import BrakeManeuver, Program
+from service.sim.maneuver import BrakeManeuver, DrivingStyle, Program
 from service.sim.surface import SURFACES, TireDrift, sample_surface
 
 FRONT_LEFT_SHARE = (1.0, 0.0, 0.0, 0.0)
@@ -147,6 +150,10 @@ def fourwheel(n: int | None, rng: np.random.Generator) -> Program:
                    wheel_stiffness=tyres)
 
 
+PRODUCTION_STYLE = DrivingStyle(traction_ramp_s=1.0)
+"""Everyday driving: the pedal is applied over a second."""
+
+
 def production(n: int | None, rng: np.random.Generator) -> Program:
     """A production car with no independent speed sensor: four braked wheels, front-wheel
     drive, the ABS unit's wheel-based reference speed on ``VehicleSpeed``, the accelerometer,
@@ -155,8 +162,35 @@ def production(n: int | None, rng: np.random.Generator) -> Program:
     shares, tyres = _production_car(rng)
     maneuvers = _blocks(count, rng, ("wet", "soapy", "soapy"), lambda i: 1.0)
     return Program("production", tuple(maneuvers), "four_wheel", shares, False,
-                   wheel_stiffness=tyres, drive="front", abs_reference_speed=True,
-                   motion_sensors=True, hilly=True)
+                   style=PRODUCTION_STYLE, wheel_stiffness=tyres, drive="front",
+                   abs_reference_speed=True, motion_sensors=True, hilly=True)
+
+
+def traction(n: int | None, rng: np.random.Generator) -> Program:
+    """The production car (front-wheel drive, no speed sensor) driving blocks of dry and soapy
+    road: every brake is followed by an acceleration back to speed on the same road (traction
+    µ 0.12-0.30). On dry road a third of the brakes are hard (0.65-0.85: they prove it HIGH and
+    calibrate the references), the rest light; on soapy road every brake is light (0.15-0.35),
+    so that the accelerations carry most of the evidence there."""
+    count = 80 if n is None else n
+    shares, tyres = _production_car(rng)
+    maneuvers: list[BrakeManeuver] = []
+    dry = True
+    while len(maneuvers) < count:
+        block = int(rng.integers(6, 12)) if dry else int(rng.integers(5, 9))
+        for _ in range(min(block, count - len(maneuvers))):
+            i = len(maneuvers)
+            surface = "dry" if dry else "soapy"
+            m = _production_maneuver(i, surface, rng)
+            hard = dry and rng.uniform() < 1.0 / 3.0
+            demand = float(rng.uniform(0.65, 0.85) if hard else rng.uniform(0.15, 0.35))
+            maneuvers.append(replace(m, peak_demand=demand,
+                                     traction_mu=float(rng.uniform(0.12, 0.30)),
+                                     v_start_mps=float(rng.uniform(15.0, 28.0))))
+        dry = not dry
+    return Program("traction", tuple(maneuvers), "four_wheel", shares, False,
+                   style=PRODUCTION_STYLE, wheel_stiffness=tyres, drive="front",
+                   abs_reference_speed=True, motion_sensors=True, hilly=True)
 
 
 SWAP_AT = 0.4
@@ -181,6 +215,7 @@ SCENARIOS: dict[str, Callable[[int | None, np.random.Generator], Program]] = {
     "fourwheel": fourwheel,
     "swap": swap,
     "production": production,
+    "traction": traction,
 }
 
 MAX_MANEUVERS = 100_000

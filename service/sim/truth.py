@@ -6,6 +6,8 @@ whose records hold at least ``t_start``, ``t_end`` (log timestamps, s), ``mu_max
 ``stiffness`` (initial slope dµ/ds), ``demand_reached`` (|µ| of the front-left wheel while
 stable), ``locked`` (ABS engaged: the wheel left its stable range), ``surface`` and
 ``lubricated``, plus ``k_true`` (the tire curve's own regression slope at µcut 0.3 and 0.4).
+``accelerations`` lists every acceleration back to speed (``t_start``, ``t_end``, ``surface``,
+``lubricated``, ``mu_max``, ``demand_reached``: the driven wheels' largest µ).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from service.sim.drive import ManeuverTruth
+from service.sim.drive import AccelerationTruth, ManeuverTruth
 from service.sim.maneuver import Program
 
 REPLAY_CONFIGS = {"front_left": "config.yaml", "four_wheel": "examples/four_wheel_braking.yaml"}
@@ -31,7 +33,8 @@ def replay_config(program: Program) -> str:
 
 
 def truth_document(program: Program, seed: int, truth: list[ManeuverTruth], t0: float,
-                   simulated_s: float) -> dict[str, Any]:
+                   simulated_s: float,
+                   accelerations: list[AccelerationTruth] | None = None) -> dict[str, Any]:
     """The truth file's content."""
     return {
         "scenario": program.name,
@@ -42,6 +45,7 @@ def truth_document(program: Program, seed: int, truth: list[ManeuverTruth], t0: 
         "t0": t0,
         "simulated_s": round(simulated_s, 3),
         "maneuvers": [m.to_json() for m in truth],
+        "accelerations": [a.to_json() for a in accelerations or []],
     }
 
 
