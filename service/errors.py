@@ -8,10 +8,13 @@ from __future__ import annotations
 
 EX_USAGE = 2
 EX_DATAERR = 65
+EX_NOINPUT = 66
 EX_SOFTWARE = 70
 EX_CANTCREAT = 73
 EX_IOERR = 74
 EX_CONFIG = 78
+EX_INTERRUPTED = 130
+"""Ctrl-C: 128 + SIGINT, as the shell reports a program the signal ended."""
 
 
 class RoadFrictionError(Exception):
@@ -56,6 +59,14 @@ class UsageError(RoadFrictionError):
     """A bad command-line value that argparse cannot check itself."""
 
     exit_code = EX_USAGE
+
+
+class NoInputError(RoadFrictionError):
+    """The input held nothing the configuration reads: no mapped frame was accepted (a log of
+    another car, the wrong ``--config``, an empty log) or no sample at all, so nothing was
+    estimated. Raised after the outputs are written; the message names the likely cause."""
+
+    exit_code = EX_NOINPUT
 
 
 class InputDataError(RoadFrictionError):

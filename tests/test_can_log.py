@@ -473,7 +473,7 @@ def test_truncated_mf4(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> Non
 def test_unsupported_suffix(tmp_path: Path, name: str) -> None:
     path = tmp_path / name
     path.write_bytes(b"")
-    with pytest.raises(UsageError) as info:
+    with pytest.raises(LogFormatError) as info:  # not a log (65), like one whose content is not
         read_log(path)
     assert str(path) in str(info.value)
     assert ".log" in str(info.value) and ".blf" in str(info.value)

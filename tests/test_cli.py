@@ -90,7 +90,7 @@ def test_design_filter_save_to_bad_places_is_one_line(tmp_path: Path) -> None:
     for target in (bad, tmp_path / "nodir" / "x.json"):
         proc = cli("design-filter", "-m", "10", "--d2", "0.001", "--sigma2", "0.01", "--json",
                    "--save", str(target))
-        assert proc.returncode == 65, proc.stderr
+        assert proc.returncode == 73, proc.stderr  # an output it cannot write (it was 65)
         assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
 
 

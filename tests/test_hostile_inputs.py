@@ -258,7 +258,7 @@ def test_an_empty_asc_file_written_by_python_can_is_still_a_log(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     log = write_log(tmp_path / "none.asc", [])
     rc, err, _ = _replay(capsys, log)
-    assert (rc, err) == (0, [])
+    assert rc == 66 and "no CAN frame" in _one_line_naming(err, log)  # a log, with nothing
 
 
 def test_mixed_channels_are_one_stream(tmp_path: Path, capsys: pytest.CaptureFixture[str],
@@ -303,7 +303,8 @@ def test_empty_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
         log = tmp_path / f"empty{suffix}"
         log.write_bytes(b"")
         rc, err, out = _replay(capsys, log, "--json", "--events", tmp_path / "ev.jsonl")
-        assert (rc, err) == (0, [])
+        assert rc == 66  # nothing estimated: said loudly (it was 0, silently)
+        assert "no CAN frame in the input (an empty log?)" in _one_line_naming(err, log)
         s = json.loads(out)
         assert s["frames_read"] == s["published_frames"] == 0
         assert _events(tmp_path / "ev.jsonl") == []
@@ -351,7 +352,7 @@ def test_unreadable_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     ("--events", ".", "cannot create (Is a directory)"),
     ("--csv", "missing/s.csv", "cannot create"),
     ("--report", "a-file", "cannot create (File exists)"),
-    ("--save-state", "missing/state.json", "cannot write"),
+    ("--save-state", "missing/state.json", "cannot create (no such directory"),
 ])
 def test_outputs_that_cannot_be_created(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                         option: str, target: str, expected: str) -> None:
@@ -391,7 +392,7 @@ def test_outputs_failing_while_written(tmp_path: Path, capsys: pytest.CaptureFix
 
 def test_usage_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rc, err, _ = _replay(capsys, tmp_path / "drive.pcap")
-    assert rc == 2 and "unknown CAN log format '.pcap'" in _one_line_naming(
+    assert rc == 65 and "unknown CAN log format '.pcap'" in _one_line_naming(
         err, tmp_path / "drive.pcap")
     with pytest.raises(SystemExit) as info:
         main(["replay", str(DRIVE), "--no-such-option"])

@@ -201,7 +201,7 @@ def test_timestamps_going_backwards_restart_cleanly(tmp_path: Path) -> None:
 def test_unknown_suffix_and_missing_file_are_one_line(tmp_path: Path,
                                                       capsys: pytest.CaptureFixture[str]
                                                       ) -> None:
-    assert _replay(tmp_path / "x.pcap", "--config", CONFIG) == 2
+    assert _replay(tmp_path / "x.pcap", "--config", CONFIG) == 65  # not a log, by its name
     assert _replay(tmp_path / "missing.log", "--config", CONFIG) == 65
     err = capsys.readouterr().err
     assert "Traceback" not in err and ".pcap" in err and "missing.log" in err

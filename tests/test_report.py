@@ -142,8 +142,9 @@ def test_report_files_and_tables(tmp_path: Path) -> None:
         (num, t_start, t_end, wheel, demand, k, k_ref, ratio, cls, qual, admitted,
          n_points) = row
         assert num == str(n)
-        assert float(t_start) == pytest.approx(ev["t_start"], abs=1e-3)
-        assert float(t_end) == pytest.approx(ev["t_end"], abs=1e-3)
+        # seconds after the report's first timestamp, as on the figures' axes
+        assert float(t_start) == pytest.approx(ev["t_start"] - time_origin(rec), abs=1e-3)
+        assert float(t_end) == pytest.approx(ev["t_end"] - time_origin(rec), abs=1e-3)
         assert wheel == ev["wheel"]
         assert float(demand) == pytest.approx(ev["friction_demand"], abs=1e-3)
         if ev["k"] is None:

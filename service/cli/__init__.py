@@ -1,11 +1,23 @@
 """Command line: ``roadfriction <command>``; one module per command, as in cantools.
 
-Exit codes: 0 success, 2 usage error, 65 bad input data, 73 an output file cannot be created or
-written, 74 standard output cannot be written (``> /dev/full``, a full disk), 78 bad
-configuration, 130 interrupted (Ctrl-C), 141 standard output is a pipe whose reader has gone
-(``| head -1``; quiet, as a program killed by SIGPIPE).
+Exit codes: 0 success, 2 usage error, 65 bad input data, 66 nothing to work on (no mapped
+frame accepted from the logs: a log of another car, the wrong or the default ``--config``, an
+empty log; no sample in a sample CSV; outputs are still written, and a warning names the likely
+cause), 73 an output file cannot be created or written, 74 standard output cannot be written
+(``> /dev/full``, a full disk), 78 bad configuration, 130 interrupted (Ctrl-C, SIGINT), 141
+standard output is a pipe whose reader has gone (``| head -1``; quiet, as a program killed by
+SIGPIPE).
 No traceback reaches the user for bad input: every :class:`service.errors.RoadFrictionError`
 becomes ``roadfriction: <message>`` lines on stderr and its exit code.
+
+Ctrl-C (SIGINT) ends every command with exit 130 and no traceback, wherever it lands: while
+the command modules are imported, in a command, in its clean-up, while stdout is flushed. The
+first SIGINT raises :class:`KeyboardInterrupt` and sets SIGINT to be ignored, so that the
+clean-up it starts (closing outputs, ``simulate`` removing its partial log) is not cut short by
+a second one. Commands with threads (``demo``) stop and join them before they return.
+
+Text that the standard streams cannot encode (a file name that is not UTF-8, under a strict
+``PYTHONIOENCODING``) is written with backslash escapes instead of ending the command.
 
 Standard output and standard error are guarded while a command runs (:func:`main`). A write
 or flush of stdout that fails ends the command at once with ``roadfriction: standard output:
@@ -24,18 +36,33 @@ import argparse
 import errno
 import logging
 import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
+from types import FrameType
 from typing import Any, TextIO, cast
 
 from service import __version__
-from service.cli import check_config, demo, design_filter, estimate, replay, run, simulate
-from service.errors import EX_IOERR, ConfigError, RoadFrictionError
+from service.errors import EX_INTERRUPTED, EX_IOERR, ConfigError, RoadFrictionError
+
+EXIT_INTERRUPTED = EX_INTERRUPTED
+"""Ctrl-C: 128 + SIGINT, as the shell reports a program the signal ended."""
+
+try:  # the command modules import python-can, cantools, numpy: a Ctrl-C may land here
+    from service.cli import (
+        check_config,
+        demo,
+        design_filter,
+        estimate,
+        replay,
+        run,
+        simulate,
+    )
+except KeyboardInterrupt:
+    raise SystemExit(EXIT_INTERRUPTED) from None
 
 COMMANDS = (demo, run, replay, simulate, estimate, check_config, design_filter)
-
-EXIT_INTERRUPTED = 130
-"""Ctrl-C: 128 + SIGINT, as the shell reports a program the signal ended."""
 EXIT_BROKEN_PIPE = 141
 """stdout is a pipe nobody reads any more: 128 + SIGPIPE, as the shell reports ``cat``."""
 
@@ -48,7 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
+                                help="what to do (roadfriction COMMAND --help: its options)")
     for module in COMMANDS:
         module.add_subparser(sub)
     return parser
@@ -102,7 +130,13 @@ class _GuardedStream:
 
     def write(self, text: str) -> int:
         try:
-            return self._stream.write(text)
+            try:
+                return self._stream.write(text)
+            except UnicodeEncodeError:  # TextIOWrapper encodes all before it writes any
+                encoding = getattr(self._stream, "encoding", None) or "utf-8"
+                safe = text.encode(encoding, "backslashreplace").decode(encoding)
+                self._stream.write(safe)
+                return len(text)
         except OSError as exc:
             self._failed(exc)
             return len(text)
@@ -173,17 +207,37 @@ def _run(argv: Sequence[str] | None) -> int:
     except RoadFrictionError as exc:
         print(f"roadfriction: {exc}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
-        return EXIT_INTERRUPTED
+
+
+def _on_sigint(signum: int, frame: FrameType | None) -> None:
+    """The first Ctrl-C: ignore the next ones (the clean-up this starts must run to its end),
+    then interrupt the command where it is."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def _interrupted(guards: Sequence[_GuardedStream]) -> int:
+    """After Ctrl-C: flush what the command printed (it may fail quietly now), exit 130."""
+    for guard in guards:
+        try:
+            guard.flush()
+        except (StreamError, KeyboardInterrupt):
+            _silence(guard.wrapped)
+    return EXIT_INTERRUPTED
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script and of ``python -m service``.
 
     Runs the command with stdout and stderr guarded (see the module docstring) and flushes both
-    before returning, also when argparse ends the process (``--help``, a usage error).
+    before returning, also when argparse ends the process (``--help``, a usage error). Ctrl-C
+    returns 130 (see the module docstring); the SIGINT handler found is put back at the end.
     """
     real_out, real_err = sys.stdout, sys.stderr
+    on_main_thread = threading.current_thread() is threading.main_thread()
+    previous_sigint = signal.getsignal(signal.SIGINT) if on_main_thread else None
+    if on_main_thread and previous_sigint is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _on_sigint)
     guards: list[_GuardedStream] = []  # stdout first: flushed first
     if real_out is not None and not isinstance(real_out, _GuardedStream):
         guards.append(_GuardedStream(real_out, "standard output", fatal=True))
@@ -203,5 +257,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return code
     except StreamError as exc:
         return _stdout_failed(exc, real_err)
+    except KeyboardInterrupt:
+        return _interrupted(guards)
     finally:
         sys.stdout, sys.stderr = real_out, real_err
+        if on_main_thread and previous_sigint is not None:
+            signal.signal(signal.SIGINT, previous_sigint)

@@ -23,7 +23,7 @@ def add_subparser(sub: Any) -> None:
         description="Validate FILE. Prints the resolved configuration (every default filled "
         "in); for an invalid file prints one line per problem naming the field and exits 78.",
     )
-    p.add_argument("file", type=Path, metavar="FILE")
+    p.add_argument("file", type=Path, metavar="FILE", help="the configuration file to check")
     p.add_argument("--json", action="store_true", help="print JSON instead of YAML")
     p.set_defaults(func=run)
 

@@ -9,40 +9,65 @@ project DBC and shows live next to the simulator's truth.
 ``--speed N`` runs the drive N times faster than real time. The frames keep their simulated
 timestamps (the virtual bus preserves them, as the kernel's receive timestamps are kept on
 SocketCAN) and the daemon's clock follows the simulated car, so the estimator sees the
-simulated time base however busy the machine is.
+simulated time base however busy the machine is: until the daemon has read every frame sent,
+the clock stays within 20 ms of the newest frame it has read, so a machine too slow for
+``--speed`` delays the view instead of calling queued frames stale (which published NO_DATA
+frames stamped at the end of the drive between the frames of its middle).
+
+The live view is :mod:`service.cli.live_view`; the daemon's own ``ready``/``stopped`` log
+lines are left out (``-v`` shows them): they state the estimator's verdict, which under NO_DATA
+is not the class the last frame shown carries. The score at the end is ``replay --truth``'s.
+
+Exit status: 0; 66 when the configuration maps none of the simulated car's frames (nothing
+was estimated: a warning says so); 2 for a bad option; 78 for a bad configuration; 130 when
+interrupted (Ctrl-C: the simulated car is stopped and joined, nothing more is printed).
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from service.errors import UsageError
+from service.cli.config_option import missing_default
+from service.cli.live_view import LiveView
+from service.errors import NoInputError, UsageError
 
-CLASS_NAMES = {0: "NOT_AVAILABLE", 1: "HIGH", 2: "REDUCED", 3: "LOW", 4: "ERROR"}
+CLOCK_LEAD_S = 0.02
+"""How far the daemon's clock may run ahead of the newest frame it has read while frames it
+has not read are on the bus."""
+SILENCE_S = 1.0
+"""Simulated silence after the drive: the last frame says NO_DATA."""
 
 
 def add_subparser(sub: Any) -> None:
     """Register the command."""
+    from service.cli.simulate import SCENARIO_NAMES
+
     p = sub.add_parser(
         "demo",
         help="watch the daemon classify a simulated drive on a virtual CAN bus",
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
-    p.add_argument("--scenario", default="thesis", metavar="NAME")
-    p.add_argument("--maneuvers", type=int, default=14, metavar="N")
-    p.add_argument("--seed", type=int, default=1, metavar="S")
+    p.add_argument("--scenario", default="thesis", metavar="NAME",
+                   help=f"the simulated program, one of: {', '.join(SCENARIO_NAMES)} "
+                   "(default thesis: nine dry brakes, then five on a soapy road)")
+    p.add_argument("--maneuvers", type=int, default=14, metavar="N",
+                   help="number of brakes (default 14)")
+    p.add_argument("--seed", type=int, default=1, metavar="S",
+                   help="seed of the simulated drive, >= 0 (default 1)")
     p.add_argument("--speed", type=float, default=10.0, metavar="N",
-                   help="times faster than real time (default 10)")
+                   help="times faster than real time, 0.1 to 100 (default 10)")
     p.add_argument("--config", "-c", type=Path, metavar="CFG",
-                   help="default: config.yaml for front-left braking, "
-                   "examples/four_wheel_braking.yaml for the mixed scenario")
+                   help="the daemon's configuration (default: config.yaml for front-left "
+                   "braking, examples/four_wheel_braking.yaml for the mixed scenario)")
     p.set_defaults(func=run)
 
 
@@ -53,7 +78,78 @@ def _default_config(brake_mode: str) -> Path:
     candidate = here / REPLAY_CONFIGS[brake_mode]
     if candidate.exists():
         return candidate
-    raise UsageError(f"no {REPLAY_CONFIGS[brake_mode]} next to the package; pass --config")
+    raise missing_default(Path(REPLAY_CONFIGS[brake_mode]))
+
+
+class _Feeder:
+    """The simulated car: sends the frames onto the virtual bus in (accelerated) real time
+    from a thread, and keeps the clock the daemon reads (see the module docstring)."""
+
+    def __init__(self, frames: list[Any], bus: Any, speed: float) -> None:
+        self.frames = frames
+        self.bus = bus
+        self.speed = speed
+        self.mapped: set[tuple[int, bool]] = set()
+        """IDs the daemon's filters let through (set once the daemon is built)."""
+        self.t0 = float(frames[0].timestamp)
+        self.progress = self.t0 - 0.5
+        """Simulated time of the newest frame on the bus (then of the silence after)."""
+        self.sent = 0
+        """Frames sent that the daemon's filters let through (mapped IDs)."""
+        self.read = 0
+        self.last_read: float | None = None
+        self.stopping = threading.Event()
+        self.thread = threading.Thread(target=self._feed, name="simulated-car", daemon=True)
+        self.on_end: Callable[[], None] | None = None
+        """Called when the feeding ends (the daemon's ``stop``)."""
+
+    def stamp(self, t: float) -> float:
+        """``Daemon.stamp``: called with every frame the daemon reads."""
+        self.read += 1
+        self.last_read = t
+        return t
+
+    def clock(self) -> float:
+        """The daemon's clock: the car's time, but while frames the daemon has not read are
+        on the bus, no more than :data:`CLOCK_LEAD_S` ahead of the newest it has read."""
+        if self.read < self.sent and self.last_read is not None:
+            return min(self.progress, self.last_read + CLOCK_LEAD_S)
+        return self.progress
+
+    def _feed(self) -> None:
+        wall0 = time.monotonic() + 0.2
+        try:
+            for msg in self.frames:
+                wait = wall0 + (msg.timestamp - self.t0) / self.speed - time.monotonic()
+                if wait > 0.0005 and self.stopping.wait(wait):
+                    return
+                if self.stopping.is_set():
+                    return
+                self.bus.send(msg)
+                if (msg.arbitration_id, msg.is_extended_id) in self.mapped:
+                    self.sent += 1
+                self.progress = msg.timestamp
+            while self.read < self.sent:  # the daemon catches up before the silence
+                if self.stopping.wait(0.01):
+                    return
+            end = self.progress
+            steps = round(SILENCE_S / 0.1)
+            for i in range(1, steps + 1):
+                if self.stopping.wait(0.1 / self.speed):
+                    return
+                self.progress = end + 0.1 * i
+            self.stopping.wait(0.2)
+        finally:
+            if self.on_end is not None:
+                self.on_end()
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def stop(self) -> None:
+        """Stop sending and wait for the thread (before the bus is shut down under it)."""
+        self.stopping.set()
+        self.thread.join()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
     import cantools
 
     from service.can.database import PROJECT_DBC
-    from service.can.decoder import InputDecoder
+    from service.cli.no_input import nothing_estimated
     from service.config import BusConfig
     from service.daemon.loop import Daemon
     from service.daemon.notify import Notifier
@@ -77,138 +173,49 @@ def run(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
     config_path = args.config or _default_config(program.brake_mode)
+    base = load_config(config_path)
     frames: list[can.Message] = []
     sim = Simulator(program, args.seed)
     truth = sim.run(frames.append)
     speed = float(args.speed)
     channel = f"roadfriction-demo-{os.getpid()}"
-    sim_t0 = float(frames[0].timestamp)
-    wall0 = time.time() + 0.2
-    progress: list[float] = [sim_t0 - 0.5]  # simulated time of the newest frame on the bus
-    feeding = [True]
-    decoder_box: list[InputDecoder] = []
-
-    def sim_clock() -> float:
-        # The simulated car's time, but never ahead of what the daemon has read while the car
-        # is still sending: the two threads race, and a clock ahead of the queue would call
-        # queued frames stale.
-        if feeding[0] and decoder_box:
-            last = decoder_box[0].last_t
-            if last is not None:
-                return min(progress[0], last + 0.02)
-        return progress[0]
-
-
     output = cantools.database.load_file(str(PROJECT_DBC)).get_message_by_name("RoadFriction")
-    state_dir = tempfile.TemporaryDirectory(prefix="roadfriction-demo-")
-    # The daemon exactly as `roadfriction run` builds it, on the virtual bus instead of can0.
-    base = load_config(config_path)
-    config = base.model_copy(update={"can": base.can.model_copy(
-        update={"bus": BusConfig(interface="virtual", channel=channel)})})
-    daemon = Daemon(config_path, config=config,
-                    state_path=Path(state_dir.name) / "calibration.json",
-                    clock=sim_clock, notifier=Notifier({}))
-    decoder_box.append(daemon.pipeline.processor.decoder)
-    view = _LiveView(output, truth, sim_t0, sys.stdout)
-    daemon.on_publish = view.on_frame
-    daemon.pipeline.processor.estimator.on_vehicle = view.wrap(
-        daemon.pipeline.processor.estimator.on_vehicle)
-
+    loop_log = logging.getLogger("service.daemon.loop")
+    loop_level = loop_log.level
+    if not getattr(args, "verbose", False):  # ready/stopped: the journal's lines (docstring)
+        loop_log.setLevel(logging.WARNING)
     feeder_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
                          preserve_timestamps=True)
-
-    def feed() -> None:
-        try:
-            for msg in frames:
-                wait = wall0 + (msg.timestamp - sim_t0) / speed - time.time()
-                if wait > 0.0005:
-                    time.sleep(wait)
-                feeder_bus.send(msg)
-                progress[0] = msg.timestamp
-            end = progress[0]
-            feeding[0] = False
-            for i in range(1, 11):  # one simulated second of silence: the frame says NO_DATA
-                time.sleep(0.1 / speed)
-                progress[0] = end + 0.1 * i
-            time.sleep(0.2)
-        finally:
-            daemon.stop()
-
-    print(f"demo: {len(truth)} simulated brakes ({program.name}, seed {args.seed}), "
-          f"{frames[-1].timestamp - sim_t0:.0f} s of driving at {speed:g}x on a virtual bus; "
-          f"config {config_path}")
-    feeder = threading.Thread(target=feed, name="simulated-car", daemon=True)
-    feeder.start()
+    feeder = _Feeder(frames, feeder_bus, speed)
     try:
-        daemon.run()
-    except KeyboardInterrupt:
-        daemon.stop()
+        with tempfile.TemporaryDirectory(prefix="roadfriction-demo-") as state_dir:
+            # The daemon exactly as `roadfriction run` builds it, on the virtual bus, not can0.
+            config = base.model_copy(update={"can": base.can.model_copy(
+                update={"bus": BusConfig(interface="virtual", channel=channel)})})
+            daemon = Daemon(config_path, config=config,
+                            state_path=Path(state_dir) / "calibration.json",
+                            clock=feeder.clock, stamp=feeder.stamp, notifier=Notifier({}))
+            processor = daemon.pipeline.processor
+            feeder.mapped = set(processor.mapped_ids)
+            feeder.on_end = daemon.stop
+            view = LiveView(output, feeder.t0, sys.stdout, truth=[m.to_json() for m in truth],
+                            clock=lambda: feeder.last_read, qualifier=processor.qualifier)
+            daemon.on_publish = view.on_frame
+            processor.estimator.on_vehicle = view.wrap(processor.estimator.on_vehicle)
+            print(f"demo: {len(truth)} simulated brakes ({program.name}, seed {args.seed}), "
+                  f"{frames[-1].timestamp - feeder.t0:.0f} s of driving at {speed:g}x on a "
+                  f"virtual bus; config {config_path}")
+            feeder.start()
+            try:
+                daemon.run()
+            finally:  # Ctrl-C included: the car stops before its bus goes
+                feeder.stop()
     finally:
         feeder_bus.shutdown()
-        state_dir.cleanup()
+        loop_log.setLevel(loop_level)
     view.summary()
+    nothing = nothing_estimated(len(frames), processor.decoder.stats, daemon.pipeline.mapping,
+                                Path(config_path), args.config is not None)
+    if nothing is not None:
+        raise NoInputError(f"the simulated car's frames: {nothing}")
     return 0
-
-
-class _LiveView:
-    """Prints each maneuver's verdict beside the truth, and every change of the published
-    class; a status line on a terminal."""
-
-    def __init__(self, output: Any, truth: list[Any], t0: float, stream: Any) -> None:
-        self.output = output
-        self.truth = truth
-        self.t0 = t0
-        self.stream = stream
-        self.tty = stream.isatty()
-        self.last: tuple[str, str] | None = None
-        self.results: list[tuple[Any, str]] = []
-
-    def wrap(self, inner: Any) -> Any:
-        def on_vehicle(record: Any) -> None:
-            if inner is not None:
-                inner(record)
-            est = record.estimate
-            cls = est.friction_class.name
-            truth = next((t for t in self.truth if t.t_start - 0.5 <= est.t_start <= t.t_end),
-                         None)
-            k = f"{est.k:5.1f}" if est.k is not None else "  -  "
-            told = ""
-            if truth is not None:
-                told = (f"truth: {truth.surface:5} µmax {truth.mu_max:.2f} "
-                        f"k {truth.k_true.get('0.4', 0):.1f}")
-            basis = est.basis or "-"
-            self._line(f"t={est.t_end - self.t0:6.1f}s  brake: {cls:<13} k={k} "
-                       f"k*={est.k_star:5.1f} demand {est.demand:.2f} ({basis})   {told}")
-            if not est.plausible:
-                self._line(f"           implausible: {est.problem}")
-            if truth is not None:
-                self.results.append((truth, cls))
-        return on_vehicle
-
-    def on_frame(self, frame: Any) -> None:
-        d = self.output.decode(frame.data, decode_choices=False)
-        cls = CLASS_NAMES.get(int(d["FrictionClass"]), "?")
-        q = ("OK", "NO_DATA", "NOT_WITHIN_SPEC", "FAULTY")[int(d["FrictionQualifier"]) & 3]
-        key = (cls, q)
-        if key != self.last:
-            self.last = key
-            k = "-" if d["SlipSlope"] > 102 else f"{d['SlipSlope']:.1f}"
-            ks = "-" if d["ReferenceSlope"] > 102 else f"{d['ReferenceSlope']:.1f}"
-            dem = "-" if d["FrictionDemand"] > 2.54 else f"{d['FrictionDemand']:.2f}"
-            self._line(f"t={frame.timestamp - self.t0:6.1f}s  RoadFriction: {cls:<13} "
-                       f"qualifier {q:<15} k={k} k*={ks} demand={dem}")
-
-    def _line(self, text: str) -> None:
-        self.stream.write(text + "\n")
-        self.stream.flush()
-
-    def summary(self) -> None:
-        from service.scoring import is_wrong
-
-        # Scored as replay --truth scores (service/scoring.py): no verdict is not an error.
-        verdicts = [(t, c) for t, c in self.results if c != "NOT_AVAILABLE"]
-        dangerous = sum(1 for t, c in verdicts if t.lubricated and c == "HIGH")
-        wrong = sum(1 for t, c in verdicts if is_wrong(c.lower(), t.lubricated, t.mu_max))
-        none = len(self.results) - len(verdicts)
-        self._line(f"demo: {len(verdicts)} brakes classified ({none} without a verdict), "
-                   f"{wrong} wrong, {dangerous} dangerous (a lubricated road called HIGH)")

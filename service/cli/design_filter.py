@@ -12,7 +12,13 @@ mode does. Too little steady driving (under :data:`MIN_STEADY_S`) is bad input d
 
 ``--save`` merges into a tap file by writing a new one and renaming it over the old, so it
 refuses (73) a path that is not a regular file (``--save /dev/null`` would have replaced the
-device); ``--plot`` and ``--save`` may not be the same file.
+device) or a file that is not a tap file; ``--plot`` and ``--save`` may not be the same file.
+``--plot``'s suffix picks the image format (``.png``, ``.svg``, ``.pdf``, ... as matplotlib
+writes them): a name without one, or with one that is not an image format (``x.txt``), is a
+usage error (2) before anything is designed, and the plot is written to exactly the name given
+(matplotlib would have added ``.png`` to a name without a suffix). Every output that cannot be
+created or written — a directory, a missing directory, a full disk — is 73, checked before the
+design where it can be.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from service.cli.config_option import add_config_option, config_path, load_cli_config
 from service.core.noise import (
     NoiseEstimate,
     SecondDifferenceBound,
@@ -36,7 +43,13 @@ from service.core.noise import (
     window_samples,
 )
 from service.core.ofd import OFDDesign, design_ofd, worst_case_mse
-from service.errors import FilterDesignError, InputDataError, OutputError, UsageError
+from service.errors import (
+    FilterDesignError,
+    InputDataError,
+    NoInputError,
+    OutputError,
+    UsageError,
+)
 from service.io.paths import OutputKind, PathGuard
 
 MIN_STEADY_S = 5.0
@@ -62,14 +75,16 @@ def add_subparser(sub: Any) -> None:
     )
     p.add_argument("--length", "-m", type=int, metavar="M",
                    help="taps (required without --from-log)")
-    p.add_argument("--d2", type=float, metavar="D2")
-    p.add_argument("--sigma2", type=float, metavar="S")
+    p.add_argument("--d2", type=float, metavar="D2",
+                   help="second-difference bound Δ2 of the signal, in its units (required "
+                   "without --from-log)")
+    p.add_argument("--sigma2", type=float, metavar="S",
+                   help="noise variance σ² of the signal, in its units squared (required "
+                   "without --from-log)")
     p.add_argument("--delay", type=int, metavar="D", help="delay d >= 1 (default 1)")
     p.add_argument("--from-log", type=Path, nargs="+", metavar="LOG",
                    help="measure D2 and S from these CAN logs (any format replay reads)")
-    p.add_argument("--config", "-c", type=Path, metavar="CFG",
-                   help="with --from-log: the configuration (mapping, period, speeds; default "
-                   "config.yaml)")
+    add_config_option(p, "with --from-log: the configuration (mapping, period, speeds)")
     p.add_argument("--d2-window", type=float, default=0.5, metavar="SECONDS",
                    help="with --from-log: length of the quadratic fit that smooths the "
                    "velocity for D2 (default 0.5 s)")
@@ -77,7 +92,9 @@ def add_subparser(sub: Any) -> None:
                    help="with --from-log: quantile of |second difference| taken as D2, in "
                    "(0, 1]; 1 is the maximum (default 0.999)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--plot", type=Path, metavar="FILE.png", help="draw impulse and magnitude")
+    p.add_argument("--plot", type=Path, metavar="FILE.png",
+                   help="draw the impulse and magnitude responses into this image (format from "
+                   "the suffix: .png, .svg, .pdf, ...)")
     p.add_argument(
         "--save", type=Path, metavar="TAPS.json", help="also merge the design into this tap file"
     )
@@ -89,9 +106,10 @@ def run(args: argparse.Namespace) -> int:
     guard = PathGuard()
     for log in args.from_log or ():
         guard.input(log, "--from-log")
-    guard.input(args.config, "--config")
+    guard.input(config_path(args)[0], "--config")
     guard.output(args.save, "--save", OutputKind.REPLACE)
     guard.output(args.plot, "--plot")
+    plot_format = image_format(args.plot) if args.plot is not None else None
     if args.from_log is not None:
         design = _run_from_log(args)
     else:
@@ -110,17 +128,45 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps(design.to_json_dict()))
         else:
             _print_text(design)
-    if args.plot is not None:
-        plot_design(design, args.plot)
+    if args.plot is not None and plot_format is not None:
+        plot_design(design, args.plot, plot_format)
     if args.save is not None:
         from service.io.tap_cache import save_packaged
 
         try:
             save_packaged([design], args.save)
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
-            raise InputDataError(f"{args.save}: cannot save the design: {detail}") from None
+        except OSError as exc:
+            raise OutputError(
+                f"--save {args.save}: cannot write ({exc.strerror or exc})") from None
+        except (ValueError, KeyError, TypeError) as exc:
+            raise OutputError(f"--save {args.save}: the file there is not a tap file ({exc}); "
+                              "refusing to replace it") from None
     return 0
+
+
+def image_format(path: Path) -> str:
+    """The image format ``--plot``'s suffix names, as matplotlib calls it (``"png"``).
+
+    Raises:
+        UsageError: no suffix, or one that is not a format matplotlib writes; matplotlib is
+            not installed.
+    """
+    canvas = _matplotlib_canvas()
+    formats = canvas.get_supported_filetypes()
+    suffix = path.suffix.lower().lstrip(".")
+    if suffix not in formats:
+        given = f"'.{suffix}' is not an image format" if suffix else "no suffix names a format"
+        raise UsageError(f"--plot {path}: {given} (name the file with one of: "
+                         f"{', '.join('.' + f for f in sorted(formats))})")
+    return suffix
+
+
+def _matplotlib_canvas() -> Any:
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+    except ImportError:
+        raise UsageError("--plot needs matplotlib: pip install 'roadfriction[plot]'") from None
+    return FigureCanvasAgg
 
 
 def _design(length: int, d2: float, sigma2: float, delay: int) -> OFDDesign:
@@ -135,7 +181,8 @@ def _design(length: int, d2: float, sigma2: float, delay: int) -> OFDDesign:
 
 def _run_from_log(args: argparse.Namespace) -> OFDDesign:
     """Measure σ² and Δ2 from the logs, design, print; returns the design."""
-    from service.io.config_file import load_config
+    from service.can.mapping import build_input_mapping
+    from service.cli.no_input import nothing_estimated
     from service.io.velocity_log import read_velocity_series
 
     for name in ("d2", "sigma2"):
@@ -145,8 +192,7 @@ def _run_from_log(args: argparse.Namespace) -> OFDDesign:
         raise UsageError("--d2-window must be a positive number of seconds")
     if not (math.isfinite(args.d2_quantile) and 0.0 < args.d2_quantile <= 1.0):
         raise UsageError("--d2-quantile must be in (0, 1]")
-    config_path = args.config if args.config is not None else Path("config.yaml")
-    config = load_config(config_path)
+    config, config_file, config_given = load_cli_config(args)
     ecfg = config.estimator
     dcfg = ecfg.differentiator
     length = dcfg.length if args.length is None else args.length
@@ -156,12 +202,17 @@ def _run_from_log(args: argparse.Namespace) -> OFDDesign:
     min_speed = ecfg.slip.min_speed_mps
     names = ", ".join(str(p) for p in args.from_log)
 
-    series = read_velocity_series(args.from_log, config, config_path)
+    series = read_velocity_series(args.from_log, config, config_file)
     for problem in series.problems[:MAX_PROBLEMS_PRINTED]:
         print(f"roadfriction: {problem}: skipped", file=sys.stderr)
     if len(series.problems) > MAX_PROBLEMS_PRINTED:
         hidden = len(series.problems) - MAX_PROBLEMS_PRINTED
         print(f"roadfriction: … {hidden:,} more unreadable lines", file=sys.stderr)
+    nothing = nothing_estimated(series.frames, series.stats,
+                                build_input_mapping(config, config_file), config_file,
+                                config_given)
+    if nothing is not None:
+        raise NoInputError(f"{names}: {nothing}")
 
     runs = resample_uniform(series.t, series.v, period, max_gap)
     n_src = series.source_t.size
@@ -204,7 +255,7 @@ def _run_from_log(args: argparse.Namespace) -> OFDDesign:
     current_j = worst_case_mse(current.taps, bound.d2, noise.sigma2, current.delay)
     measurement: dict[str, Any] = {
         "logs": [str(p) for p in args.from_log],
-        "config": str(config_path),
+        "config": str(config_file),
         "frames": series.frames,
         "samples": series.stats.samples,
         "period_s": period,
@@ -321,15 +372,16 @@ def _print_text(design: OFDDesign) -> None:
         print(f"  w[{i:3d}] = {tap: .9f}")
 
 
-def plot_design(design: OFDDesign, path: Path, sample_rate_hz: float = 1.0) -> None:
-    """Impulse response and magnitude response of the taps, as a PNG."""
-    try:
-        import matplotlib
+def plot_design(design: OFDDesign, path: Path, image: str = "png",
+                sample_rate_hz: float = 1.0) -> None:
+    """Impulse response and magnitude response of the taps, as an image of format ``image``
+    (see :func:`image_format`) written to exactly ``path``."""
+    _matplotlib_canvas()
+    import matplotlib
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise UsageError("--plot needs matplotlib: pip install 'roadfriction[plot]'") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     taps = np.asarray(design.taps)
     freqs = np.linspace(0.0, 0.5, 512)
     response = np.abs(np.exp(-2j * np.pi * np.outer(freqs, np.arange(taps.size))) @ taps)
@@ -350,8 +402,8 @@ def plot_design(design: OFDDesign, path: Path, sample_rate_hz: float = 1.0) -> N
     )
     fig.tight_layout()
     try:
-        fig.savefig(path, dpi=100)
+        fig.savefig(path, dpi=100, format=image)
     except OSError as exc:
-        raise OutputError(f"{path}: cannot write plot: {exc.strerror or exc}") from None
+        raise OutputError(f"--plot {path}: cannot write ({exc.strerror or exc})") from None
     finally:
         plt.close(fig)

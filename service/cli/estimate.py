@@ -8,6 +8,10 @@ The state file (``--state``, else ``files.state_file`` of the configuration) is 
 missing means factory values; unreadable, not a regular file or not a calibration state is an
 error (65) and the file stays as it is. ``--save-state`` writes the calibration back to that
 file; it is refused (73) when the file is one of the other inputs.
+
+Exit status: 0; 66 when the file holds no sample (a header only, or every line skipped), with a
+warning; 65 for a file that is not a sample CSV (the series of ``replay --series`` is named as
+such); 73, 78 and 130 as for every command.
 """
 
 from __future__ import annotations
@@ -18,10 +22,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from service.cli.config_option import add_config_option, load_cli_config
 from service.core.estimator import Verdict
 from service.core.fusion import VehicleEstimate
-from service.errors import InputDataError
-from service.io.config_file import load_config
+from service.errors import EX_NOINPUT, InputDataError
 from service.io.paths import OutputKind, PathGuard
 from service.io.sample_csv import BadLine, open_samples, read_samples
 from service.io.state_file import check_replaceable, write_state
@@ -36,8 +40,9 @@ def add_subparser(sub: Any) -> None:
         description="Columns: t_s, fl_mps, fr_mps, rl_mps, rr_mps[, velocity_mps] "
         "(circumferential wheel speeds r*omega in m/s).",
     )
-    p.add_argument("samples", type=Path, metavar="SAMPLES.csv")
-    p.add_argument("--config", "-c", type=Path, default=Path("config.yaml"), metavar="CFG")
+    p.add_argument("samples", type=Path, metavar="SAMPLES.csv",
+                   help="wheel-speed samples: a header line, then one sample per line")
+    add_config_option(p, "the configuration (vehicle, estimator, state file)")
     p.add_argument("--state", type=Path, metavar="FILE", help="calibration state file to use")
     p.add_argument(
         "--factory", action="store_true", help="ignore persisted calibration (factory k*)"
@@ -85,14 +90,14 @@ def _fmt(x: float | None, spec: str = ".2f") -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Stream the samples through the estimator."""
-    config = load_config(args.config)
+    config, config_file, _ = load_cli_config(args)
     start = build_estimator(
-        config, args.config, state_path=args.state, use_state=not args.factory
+        config, config_file, state_path=args.state, use_state=not args.factory
     )
     if args.save_state:
         guard = PathGuard()
         guard.input(args.samples, "samples")
-        guard.input(args.config, "configuration")
+        guard.input(config_file, "configuration")
         guard.input(start.state_path, "--state")
         guard.output(start.state_path, "--save-state", OutputKind.REPLACE, may_be="--state")
         check_replaceable(start.state_path)  # with --factory it was not read
@@ -137,4 +142,9 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.save_state:
         write_state(start.state_path, est.calibration_payload())
+    if n == 0:
+        why = f"all {len(bad):,} data lines were skipped" if bad else "a header and no data lines"
+        print(f"roadfriction: warning: {args.samples}: no sample ({why}): nothing was estimated",
+              file=sys.stderr)
+        return EX_NOINPUT
     return 0

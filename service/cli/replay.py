@@ -3,8 +3,9 @@
 Reads every python-can log format (``.log`` candump -L, ``.asc``, ``.blf``, ``.trc``, ``.csv``,
 ``.mf4`` with the ``mf4`` extra, and ``.gz`` of them) through the daemon's own decoder,
 estimator and encoder. Outputs on request: ``--events`` (JSONL, one object per maneuver per
-braked wheel), ``--csv`` (per-sample series), ``--output-log`` (the published ``RoadFriction``
-frames, any python-can format; ``.log`` reads with ``cantools decode`` and ``canplayer``),
+braked wheel), ``--series`` (the estimator's per-sample output; formerly ``--csv``),
+``--output-log`` (the published ``RoadFriction`` frames, any python-can format; ``.log`` reads
+with ``cantools decode`` and ``canplayer``),
 ``--report DIR`` (figures and ``index.md``). A summary goes to stdout at the end.
 
 Calibration: factory k* unless ``--state FILE`` names a calibration to start from, so that a
@@ -26,12 +27,16 @@ arrived on more than one channel one warning line names the channels and counts 
 ``--channel``; the exit status stays 0. ``can.bus.channel`` of the config is not used: it names
 the daemon's interface, not a channel of the recording.
 
-Exit status: 0; 65 when a file is not a log of its format (everything before it has been
-processed and every output written) or ``--state`` is not a usable calibration; 73 when an
-output cannot be created or written or is refused (above); 78 for a
-bad configuration; 2 for usage errors, and when ``--channel`` matched no frame of the logs
-(after the outputs are written). Garbled lines inside a log are reported
-(``FILE:line N: reason``) and skipped; they do not change the exit status.
+Exit status: 0; 65 when a file is not a log of its format or of any format read here
+(``README.md``; everything before it has been processed and every output written) or
+``--state`` is not a usable calibration; 66 when no mapped frame was accepted, so nothing was
+estimated (a log of another car, the wrong or the default configuration, an empty log; after
+the outputs are written, with a warning naming the likely cause); 73 when an output cannot be
+created or written or is refused (above); 78 for a bad configuration (a missing default
+``config.yaml`` says to name one with ``--config``); 2 for usage errors, and when
+``--channel`` matched no frame of the logs (after the outputs are written); 130 when
+interrupted (Ctrl-C). Garbled lines inside a log are reported (``FILE:line N: reason``) and
+skipped; they do not change the exit status.
 """
 
 from __future__ import annotations
@@ -45,11 +50,13 @@ from typing import Any, cast
 
 from can.io.generic import MessageWriter
 
+from service.cli.config_option import add_config_option, config_path, load_cli_config
+from service.cli.no_input import nothing_estimated
 from service.cli.progress import Progress
-from service.errors import EX_USAGE, InputDataError, OutputError, UsageError
+from service.errors import EX_NOINPUT, EX_USAGE, InputDataError, UsageError
 from service.io.can_log import NO_CHANNEL, channel_name, open_log_writer
-from service.io.config_file import load_config
 from service.io.events_jsonl import EventsWriter
+from service.io.output_stream import GuardedOutput, open_text_output
 from service.io.paths import OutputKind, PathGuard
 from service.io.state_file import check_replaceable, write_state
 from service.io.timeseries_csv import TimeseriesWriter
@@ -69,10 +76,15 @@ def add_subparser(sub: Any) -> None:
         help="run recorded CAN logs through the daemon's decoder, estimator and encoder",
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
-    p.add_argument("logs", type=Path, nargs="+", metavar="LOG")
-    p.add_argument("--config", "-c", type=Path, default=Path("config.yaml"), metavar="CFG")
+    p.add_argument("logs", type=Path, nargs="+", metavar="LOG",
+                   help="CAN logs, replayed in order as one stream")
+    add_config_option(p, "the configuration of the car that recorded the logs (role mapping, "
+                      "vehicle, estimator)")
     p.add_argument("--events", type=Path, metavar="FILE.jsonl", help="write maneuver events")
-    p.add_argument("--csv", type=Path, metavar="FILE.csv", help="write the per-sample series")
+    p.add_argument("--series", "--csv", dest="series", type=Path, metavar="SERIES.csv",
+                   help="write the estimator's per-sample series (velocity, acceleration, "
+                   "force, slip, µ, k: its output, not wheel-speed samples for estimate; "
+                   "--csv is the former name)")
     p.add_argument("--output-log", type=Path, metavar="FILE",
                    help="write the published RoadFriction frames (format from the suffix)")
     p.add_argument("--report", type=Path, metavar="DIR", help="write figures and index.md")
@@ -101,48 +113,6 @@ def _channel_arg(text: str) -> str:
     if not text or text != text.strip() or any(c.isspace() for c in text):
         raise argparse.ArgumentTypeError(f"not a channel name: {text!r}")
     return channel_name(text)
-
-
-def _open_text(path: Path, what: str) -> Any:
-    try:
-        return _Guarded(path.open("w", encoding="utf-8", newline=""), f"{what} {path}")
-    except OSError as exc:
-        raise OutputError(f"{what} {path}: cannot create ({exc.strerror or exc})") from None
-
-
-class _Guarded:
-    """An output (text file or python-can writer) whose write errors — a full disk, a file
-    system gone read-only — end the replay with one line naming it (exit 73), not a traceback.
-    Everything written before the error stays in the file."""
-
-    def __init__(self, target: Any, name: str) -> None:
-        self._target = target
-        self._name = name
-        self._failed = False
-
-    def _call(self, method: str, *args: Any) -> Any:
-        try:
-            return getattr(self._target, method)(*args)
-        except OSError as exc:
-            if self._failed and method in ("close", "stop"):
-                return None  # already reported: closing what is left fails the same way
-            self._failed = True
-            raise OutputError(f"{self._name}: cannot write ({exc.strerror or exc})") from None
-
-    def write(self, text: str) -> int:
-        return int(self._call("write", text))
-
-    def flush(self) -> None:
-        self._call("flush")
-
-    def close(self) -> None:
-        self._call("close")
-
-    def on_message_received(self, msg: Any) -> None:
-        self._call("on_message_received", msg)
-
-    def stop(self) -> None:
-        self._call("stop")
 
 
 def summary_dict(pipe: Pipeline, res: ReplayResult) -> dict[str, Any]:
@@ -288,10 +258,10 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(
                 "--report needs matplotlib: pip install 'roadfriction[plot]'"
             ) from None
-    config = load_config(args.config)
+    config, config_file, config_given = load_cli_config(args)
     truth = _load_truth(args.truth) if args.truth is not None else None
     pipe = build_pipeline(
-        config, args.config, state_path=args.state, use_state=args.state is not None
+        config, config_file, state_path=args.state, use_state=args.state is not None
     )
     if args.state is not None and not pipe.startup.state_restored:
         raise InputDataError(f"--state {args.state}: no such calibration state file")
@@ -303,16 +273,16 @@ def run(args: argparse.Namespace) -> int:
     with ExitStack() as stack:
         output_log = None
         if args.output_log is not None:
-            output_log = cast("MessageWriter", _Guarded(open_log_writer(args.output_log),
-                                                         str(args.output_log)))
+            output_log = cast("MessageWriter", GuardedOutput(open_log_writer(args.output_log),
+                                                              f"--output-log {args.output_log}"))
             stack.callback(output_log.stop)
         events = None
         if args.events is not None:
-            events = EventsWriter(_open_text(args.events, "--events"))
+            events = EventsWriter(open_text_output(args.events, "--events"))
             stack.callback(events.__exit__, None, None, None)
         series = None
-        if args.csv is not None:
-            series = TimeseriesWriter(_open_text(args.csv, "--csv"),
+        if args.series is not None:
+            series = TimeseriesWriter(open_text_output(args.series, "--series"),
                                       config.estimator.braking.braked_wheels)
             stack.callback(series.close)
         replayer = Replayer(
@@ -360,6 +330,11 @@ def run(args: argparse.Namespace) -> int:
         if "report" in summary:
             print(f"  report: {summary['report']}")
     code = 0
+    nothing = None if no_match is not None or res.fatal is not None else nothing_estimated(
+        res.frames, pipe.processor.decoder.stats, pipe.mapping, config_file, config_given)
+    if nothing is not None:
+        print(f"roadfriction: warning: {', '.join(names)}: {nothing}", file=sys.stderr)
+        code = EX_NOINPUT
     if no_match is not None:
         print(f"roadfriction: {no_match}", file=sys.stderr)
         code = EX_USAGE
@@ -380,13 +355,13 @@ def check_paths(args: argparse.Namespace, pipe: Pipeline) -> None:
     guard = PathGuard()
     for log in args.logs:
         guard.input(log, "input log")
-    guard.input(args.config, "configuration")
+    guard.input(config_path(args)[0], "configuration")
     guard.input(pipe.mapping.database.path, "DBC")
     guard.input(pipe.output.database.path, "output DBC")
     guard.input(args.state, "--state")
     guard.output(args.output_log, "--output-log")
     guard.output(args.events, "--events")
-    guard.output(args.csv, "--csv")
+    guard.output(args.series, "--series")
     guard.output(args.save_state, "--save-state", OutputKind.REPLACE, may_be="--state")
     guard.output_directory(args.report, "--report", REPORT_FILES, REPORT_SUFFIXES)
     if args.save_state is not None:

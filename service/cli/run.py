@@ -13,16 +13,26 @@ EACCES)``, each save tries to read it again and restores it once it reads. ``--r
 allows replacing such a file (a readable calibration is still restored; a directory or device
 is never replaced).
 
-Exit status: 0 after SIGTERM/SIGINT; 78 for a bad configuration (the unit does not restart on
-it), a state file that is the configuration or a DBC file included; a state file that cannot be
-read or written is NOT fatal (logged, and shown in STATUS=).
+Exit status: 0 after SIGTERM (systemd's stop); 130 after SIGINT (Ctrl-C in a terminal: the
+same orderly stop, state saved, then 128 + SIGINT as for every command); 78 for a bad
+configuration (the unit does not restart on it), a state file that is the configuration or a
+DBC file included, and a missing default ``/etc/roadfriction/config.yaml`` (the message names
+``--config``); a state file that cannot be read or written is NOT fatal (logged, and shown in
+STATUS=).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 from pathlib import Path
+from types import FrameType
 from typing import Any
+
+from service.cli.config_option import add_config_option, config_path, missing_default
+from service.errors import EX_INTERRUPTED
+
+DEFAULT_DAEMON_CONFIG = Path("/etc/roadfriction/config.yaml")
 
 
 def add_subparser(sub: Any) -> None:
@@ -32,14 +42,13 @@ def add_subparser(sub: Any) -> None:
         help="run the daemon on the configured CAN bus (systemd Type=notify)",
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
-    p.add_argument("--config", "-c", type=Path, default=Path("/etc/roadfriction/config.yaml"),
-                   metavar="CFG")
+    add_config_option(p, "the daemon's configuration", DEFAULT_DAEMON_CONFIG)
     p.add_argument("--state", type=Path, metavar="FILE",
                    help="calibration state file (default: files.state_file of the config)")
     p.add_argument("--reset-state", action="store_true",
                    help="allow replacing a state file that cannot be read or is not calibration "
                    "state (default: keep it and do not save)")
-    p.add_argument("--duration", type=float, metavar="S", help=argparse.SUPPRESS)
+    p.add_argument("--duration", type=float, metavar="S", help=argparse.SUPPRESS)  # tests only
     p.set_defaults(func=run)
 
 
@@ -49,6 +58,17 @@ def run(args: argparse.Namespace) -> int:
     from service.daemon.loop import Daemon
 
     configure_logging(getattr(args, "verbose", False))
-    daemon = Daemon(args.config, state_path=args.state, reset_state=args.reset_state)
+    path, given = config_path(args)
+    if not given and not path.exists():
+        raise missing_default(path)
+    daemon = Daemon(path, state_path=args.state, reset_state=args.reset_state)
     daemon.install_signal_handlers()
-    return daemon.run(max_seconds=args.duration)
+    interrupted: list[int] = []
+
+    def on_sigint(signum: int, frame: FrameType | None) -> None:
+        interrupted.append(signum)
+        daemon.stop()
+
+    signal.signal(signal.SIGINT, on_sigint)  # the daemon's stop, and the exit code says so
+    code = daemon.run(max_seconds=args.duration)
+    return EX_INTERRUPTED if interrupted else code

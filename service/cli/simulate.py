@@ -5,9 +5,12 @@ four-wheel braking, ``VehicleSpeed``) in the python-can format of the output's s
 ``--truth`` the truth of every maneuver (JSON). Deterministic for a given seed. Replay the log
 with the configuration the summary names (``config.yaml`` for front-left braking).
 
-Exit status: 0; 2 for an unknown scenario or an impossible parameter; 73 when an output
-cannot be created, or ``--out`` and ``--truth`` are the same file, or one is a block device or
-socket (:mod:`service.io.paths`).
+Exit status: 0; 2 for an unknown scenario or an impossible parameter (a negative seed
+included); 73 when an output cannot be created or written (a directory, a missing directory, a
+full disk), or ``--out`` and ``--truth`` are the same file, or one is a block device or socket
+(:mod:`service.io.paths`); 130 when interrupted (Ctrl-C). Outputs are checked before the
+simulation starts. A log or truth file left incomplete by an interrupt or a write error is
+removed (one line says so): a partial log would read as a shorter, complete drive.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from typing import Any
 from service.cli.progress import Progress
 from service.errors import OutputError, UsageError
 from service.io.can_log import open_log_writer
+from service.io.output_stream import GuardedOutput, PartialOutputs, open_text_output
 from service.io.paths import PathGuard
 
 # service.sim.scenario.SCENARIOS, imported lazily
@@ -38,11 +42,17 @@ def add_subparser(sub: Any) -> None:
                    help=f"one of: {', '.join(SCENARIO_NAMES)}")
     p.add_argument("--maneuvers", type=int, metavar="N", help="number of brakes (default: the "
                    "scenario's own: thesis 28, mixed 60, fourwheel 60, drift 100, swap 100)")
-    p.add_argument("--seed", type=int, default=1, metavar="S")
-    p.add_argument("--out", type=Path, required=True, metavar="DRIVE.log")
-    p.add_argument("--truth", type=Path, metavar="TRUTH.json")
-    p.add_argument("--tire", choices=("brush", "magic_formula"), default="brush")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--seed", type=int, default=1, metavar="S",
+                   help="seed of the random surfaces, demands and sensor noise, >= 0 "
+                   "(default 1; the same seed gives the same log)")
+    p.add_argument("--out", type=Path, required=True, metavar="DRIVE.log",
+                   help="the CAN log to write (format from the suffix: .log, .asc, .blf, ...)")
+    p.add_argument("--truth", type=Path, metavar="TRUTH.json",
+                   help="also write the truth of every maneuver (for replay --truth)")
+    p.add_argument("--tire", choices=("brush", "magic_formula"), default="brush",
+                   help="tyre model of the simulated car (default brush)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="never draw the progress line on stderr")
     p.set_defaults(func=run)
 
 
@@ -50,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     """Simulate and write."""
     from service.sim.drive import SimulationConfig, Simulator
     from service.sim.scenario import ScenarioError, build_program
-    from service.sim.truth import truth_document, write_truth
+    from service.sim.truth import truth_document, truth_text
 
     try:
         program = build_program(args.scenario, args.maneuvers, args.seed)
@@ -59,8 +69,6 @@ def run(args: argparse.Namespace) -> int:
     guard = PathGuard()
     guard.output(args.out, "--out")
     guard.output(args.truth, "--truth")
-    if args.truth is not None and not args.truth.parent.is_dir():
-        raise OutputError(f"--truth {args.truth}: cannot create (no such directory)")
     config = SimulationConfig(tire_model=args.tire)
     sim = Simulator(program, args.seed, config)
     progress = Progress("simulate", unit="maneuvers", stream=sys.stderr)
@@ -68,21 +76,36 @@ def run(args: argparse.Namespace) -> int:
         progress.enabled = False
     frames = 0
     start = time.perf_counter()
-    with open_log_writer(args.out) as writer:
-        def on_frame(msg: Any) -> None:
-            nonlocal frames
-            frames += 1
-            writer.on_message_received(msg)
+    partial = PartialOutputs()
+    try:
+        with GuardedOutput(open_log_writer(args.out), f"--out {args.out}") as writer:
+            partial.add(args.out, "--out")
 
-        try:
-            truth = sim.run(on_frame, progress=lambda n, total: progress.update(
-                n, f"of {total}"))
-        finally:
-            progress.close()
+            def on_frame(msg: Any) -> None:
+                nonlocal frames
+                frames += 1
+                writer.on_message_received(msg)
+
+            try:
+                truth = sim.run(on_frame, progress=lambda n, total: progress.update(
+                    n, f"of {total}"))
+            finally:
+                progress.close()
+        partial.finished()
+        if args.truth is not None:
+            document = truth_document(program, args.seed, truth, config.t0, sim.sim_time_s)
+            with open_text_output(args.truth, "--truth") as fh:
+                partial.add(args.truth, "--truth")
+                fh.write(truth_text(document))
+    except KeyboardInterrupt:
+        for name in partial.remove():
+            print(f"roadfriction: interrupted: removed the partial {name}", file=sys.stderr)
+        raise
+    except OutputError:
+        for name in partial.remove():
+            print(f"roadfriction: removed the incomplete {name}", file=sys.stderr)
+        raise
     wall = time.perf_counter() - start
-    if args.truth is not None:
-        write_truth(args.truth, truth_document(program, args.seed, truth, config.t0,
-                                               sim.sim_time_s))
     doc_cfg = truth_document(program, args.seed, [], config.t0, 0.0)["replay_config"]
     print(f"simulated {len(truth)} maneuvers ({program.name}, seed {args.seed}): "
           f"{sim.sim_time_s:.1f} s of driving, {frames:,} frames in {wall:.2f} s "

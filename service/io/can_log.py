@@ -259,7 +259,9 @@ def read_log(
     line or damaged region is passed to ``on_problem`` (default: a ``logging`` warning), in file
     order and before the messages that follow it.
 
-    :raises UsageError: unknown suffix, or ``.mf4`` without asammdf installed.
+    :raises UsageError: ``.mf4`` without asammdf installed.
+    :raises LogFormatError: a suffix that names no format read here (``README.md``: a file
+        that is not a log, 65 like one whose content is not).
     :raises InputDataError: the file cannot be opened.
     :raises LogFormatError: (while iterating) not a log of its format, or damaged binary data.
 
@@ -270,9 +272,9 @@ def read_log(
     name = str(path)
     suffix, gz = _split_suffix(PurePath(path))
     if suffix not in READ_SUFFIXES:
-        raise UsageError(f"{name}: {_unknown(suffix, gz)} (supported: {_SUPPORTED_READ})")
+        raise LogFormatError(f"{name}: {_unknown(suffix, gz)} (supported: {_SUPPORTED_READ})")
     if gz and suffix not in _GZIP_READ:
-        raise UsageError(
+        raise LogFormatError(
             f"{name}: gzip-compressed {suffix} is not supported (decompress it first; "
             f"supported: {_SUPPORTED_READ})"
         )

@@ -16,7 +16,10 @@ output, so that the rules are the same everywhere:
   written in order into an opened file (events, CSV, logs, figures) also accept a character
   device or a FIFO — ``/dev/stdout``, ``/dev/null``, a pipe to another program — which are
   written to, never replaced; a block device or a socket is refused (writing into a disk
-  device destroys it), and a directory fails where it is opened ("Is a directory").
+  device destroys it).
+* **An output that cannot be created is refused before the work**, not after it: a directory
+  named as an output file, or a file in a directory that does not exist (``simulate --truth
+  DIR`` used to simulate the whole drive and then end in a traceback).
 * **A calibration state named on an offline command line is only read** (see
   :func:`service.io.state_file.load_state`): setting a corrupt file aside is the daemon's
   business, with its own state file.
@@ -130,16 +133,22 @@ class PathGuard:
             st = os.stat(path)
         except (OSError, ValueError):
             st = None  # a new file, or one the open will report on
-        if st is not None and not stat.S_ISREG(st.st_mode):
+        if st is None:
+            parent = path.parent
+            if not parent.is_dir():
+                raise OutputError(f"{where}: cannot create (no such directory: {parent})")
+        elif stat.S_ISDIR(st.st_mode):
+            raise OutputError(f"{where}: cannot create (Is a directory)")
+        elif not stat.S_ISREG(st.st_mode):
             what = describe_mode(st.st_mode)
-            if kind is OutputKind.REPLACE and not stat.S_ISDIR(st.st_mode):
+            if kind is OutputKind.REPLACE:
                 raise OutputError(
                     f"{where}: is {what}, not a regular file; refusing to replace it")
             if stat.S_ISBLK(st.st_mode) or stat.S_ISSOCK(st.st_mode):
                 raise OutputError(f"{where}: is {what}; refusing to write into it")
-            # STREAM into a FIFO or a character device: written to, nothing replaced. A
-            # directory: the open reports it. Neither can be the same file as an input log in a
-            # way that loses data, and /dev/null may well be named twice.
+            # STREAM into a FIFO or a character device: written to, nothing replaced. It cannot
+            # be the same file as an input log in a way that loses data, and /dev/null may well
+            # be named twice.
             self._outputs.append(_Named(label, path, None))
             return
         identity = None if st is None else (st.st_dev, st.st_ino)

@@ -2,8 +2,9 @@
 
 A header line is required (it tells whether a velocity column is present). Blank lines and
 lines starting with ``#`` are skipped; a malformed line is reported with its location and
-skipped; a file that is not such a CSV at all raises :class:`InputDataError`. Streams: memory
-does not grow with the file.
+skipped; a file that is not such a CSV at all raises :class:`InputDataError` (the series of
+``replay --series``, the estimator's output, is named as such). Streams: memory does not grow
+with the file.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 from typing import TextIO
 
 from service.errors import InputDataError
+from service.io.timeseries_csv import SERIES_COLUMNS
 
 WHEEL_COLUMNS = ("t_s", "fl_mps", "fr_mps", "rl_mps", "rr_mps")
 VELOCITY_COLUMN = "velocity_mps"
@@ -49,6 +51,12 @@ def read_samples(
             continue
         fields = [f.strip() for f in text.split(",")]
         if header is None:
+            if tuple(fields[:len(SERIES_COLUMNS)]) == SERIES_COLUMNS:
+                raise InputDataError(
+                    f"{source}:{lineno}: not a sample CSV: this is the per-sample series that "
+                    "replay --series writes (the estimator's output); estimate reads wheel-speed "
+                    f"samples with the header '{','.join(WHEEL_COLUMNS)}[,{VELOCITY_COLUMN}]'"
+                )
             if tuple(fields[:5]) != WHEEL_COLUMNS or fields[5:] not in ([], [VELOCITY_COLUMN]):
                 raise InputDataError(
                     f"{source}:{lineno}: not a sample CSV: expected the header "

@@ -1,4 +1,6 @@
-"""The per-sample CSV of ``replay --csv``: one row per uniform-grid estimator sample.
+"""The per-sample series of ``replay --series`` (formerly ``--csv``): one row per uniform-grid
+estimator sample. It is the estimator's *output*; ``estimate`` reads wheel-speed samples, its
+*input* (:mod:`service.io.sample_csv`), and names this file for what it is when given one.
 
 Columns: ``t_s`` (the sample's instant n − L, L the differentiator's lag; log time base),
 ``v_mps``, ``a_mps2`` (OFD estimate; braking is negative), ``force_n`` (total road force,
@@ -15,6 +17,9 @@ from typing import IO
 
 from service.core.estimator import SampleTrace
 
+SERIES_COLUMNS = ("t_s", "v_mps", "a_mps2", "force_n")
+"""The first columns of the series (then per braked wheel ``slip_<w>``, ``mu_<w>``, ``k_<w>``)."""
+
 
 def _cell(x: float | None) -> str:
     return "" if x is None else f"{x:.7g}"
@@ -26,7 +31,7 @@ class TimeseriesWriter:
     def __init__(self, stream: IO[str], braked_wheels: Sequence[str]) -> None:
         self._stream = stream
         self._csv = csv.writer(stream, lineterminator="\n")
-        header = ["t_s", "v_mps", "a_mps2", "force_n"]
+        header = list(SERIES_COLUMNS)
         for w in braked_wheels:
             header += [f"slip_{w}", f"mu_{w}", f"k_{w}"]
         self._csv.writerow(header)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,6 +60,11 @@ QUALIFIER_COLOURS = {
     Qualifier.NOT_WITHIN_SPEC: "#ff7f0e",
     Qualifier.FAULTY: "#7f007f",
 }
+
+
+FIGURE_NAME = re.compile(r"(?:mu_slip(?:_[0-9]+)?|slopes|class_timeline|velocity)\.png")
+"""The names :func:`write_figures` may write: a file of such a name in a report directory that
+the latest run did not write is stale (its ``mu_slip_3.png`` from a longer log) and removed."""
 
 
 @dataclass(frozen=True)

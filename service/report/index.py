@@ -40,8 +40,11 @@ def write_report(
 ) -> Path:
     """Write the figures and ``index.md`` of ``recording`` into ``directory``.
 
-    The directory is created with its parents if needed; an existing one is reused and the
-    report's files in it are overwritten. Returns the path of ``index.md``.
+    The directory is created with its parents if needed; an existing one is reused: the
+    report's files in it are overwritten, and figures of an earlier report that this one does
+    not have (``mu_slip_3.png`` of a longer log; :data:`figures.FIGURE_NAME`) are removed, so
+    that the directory holds one report. Other files are left alone. Returns the path of
+    ``index.md``.
 
     Raises:
         UsageError: matplotlib is not installed.
@@ -61,11 +64,24 @@ def write_report(
         written = figures.write_figures(directory, recording, origin)
         index.write_text(render_index(title, recording, summary, written, origin),
                          encoding="utf-8")
+        remove_stale_figures(directory, {f.name for f in written})
     except OSError as exc:
         raise OutputError(
             f"report directory {directory}: cannot write ({exc.strerror or exc})"
         ) from None
     return index
+
+
+def remove_stale_figures(directory: Path, keep: set[str]) -> list[str]:
+    """Delete the regular files in ``directory`` named like a report figure but not in
+    ``keep``; returns their names."""
+    removed = []
+    for entry in sorted(directory.iterdir()):
+        if (figures.FIGURE_NAME.fullmatch(entry.name) and entry.name not in keep
+                and entry.is_file() and not entry.is_symlink()):
+            entry.unlink()
+            removed.append(entry.name)
+    return removed
 
 
 # -- markdown ---------------------------------------------------------------------------------
@@ -153,11 +169,18 @@ def truth_section(score: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def maneuver_cell(event: Mapping[str, Any], key: str) -> str:
-    """One maneuver table cell: numbers rounded for reading, ``–`` where there is no value."""
+TIME_KEYS = ("t_start", "t_end")
+"""Event fields that are log timestamps: shown relative to the report's time origin."""
+
+
+def maneuver_cell(event: Mapping[str, Any], key: str, origin: float = 0.0) -> str:
+    """One maneuver table cell: numbers rounded for reading, ``–`` where there is no value;
+    times in seconds after ``origin`` (the report's first timestamp)."""
     value = event.get(key)
     if value is None:
         return MISSING
+    if key in TIME_KEYS and isinstance(value, int | float) and not isinstance(value, bool):
+        value = float(value) - origin
     if isinstance(value, bool):
         return "yes" if value else "no"
     decimals = _DECIMALS.get(key)
@@ -167,13 +190,15 @@ def maneuver_cell(event: Mapping[str, Any], key: str) -> str:
     return format_value(value)
 
 
-def maneuver_table(recording: Recording) -> list[str]:
-    """One row per maneuver; ``#`` is the number used in the µ–slip legends."""
+def maneuver_table(recording: Recording, origin: float | None = None) -> list[str]:
+    """One row per maneuver; ``#`` is the number used in the µ–slip legends; times in seconds
+    after ``origin``."""
     if not recording.maneuvers:
         return ["No maneuvers were recorded."]
+    o = 0.0 if origin is None else origin
     headings = ["#", *(h for h, _ in MANEUVER_COLUMNS)]
     rows = (
-        [str(i), *(maneuver_cell(m.event, key) for _, key in MANEUVER_COLUMNS)]
+        [str(i), *(maneuver_cell(m.event, key, o) for _, key in MANEUVER_COLUMNS)]
         for i, m in enumerate(recording.maneuvers, start=1)
     )
     return _table(headings, rows)
@@ -206,10 +231,11 @@ def render_index(
         *(truth_section(truth) if isinstance(truth, Mapping) else []),
         f"## Maneuvers ({len(recording.maneuvers)})",
         "",
-        "Times are log timestamps (s); demand is the largest |µ| reached while stable; "
+        f"Times are seconds after {f'{origin:.3f} s (log time)' if origin else 'the start'}, "
+        "as on the figures' time axes; demand is the largest |µ| reached while stable; "
         "admitted: the maneuver was added to the k* calibration.",
         "",
-        *maneuver_table(recording),
+        *maneuver_table(recording, origin),
         "",
         "## Figures",
         "",

@@ -173,8 +173,11 @@ def build_program(name: str, maneuvers: int | None, seed: int) -> Program:
     """The program of scenario ``name``.
 
     Raises:
-        ScenarioError: unknown name, or a maneuver count outside 1..100000.
+        ScenarioError: unknown name, a maneuver count outside 1..100000, or a negative seed
+            (numpy's generators take none).
     """
+    if seed < 0:
+        raise ScenarioError(f"--seed must be a whole number >= 0, not {seed}")
     factory = SCENARIOS.get(name)
     if factory is None:
         raise ScenarioError(

@@ -35,9 +35,14 @@ def truth_document(program: Program, seed: int, truth: list[ManeuverTruth], t0: 
     }
 
 
+def truth_text(document: dict[str, Any]) -> str:
+    """The truth file's text (pretty-printed JSON)."""
+    return json.dumps(document, indent=1, allow_nan=False) + "\n"
+
+
 def write_truth(path: Path, document: dict[str, Any]) -> None:
-    """Write the truth file (pretty-printed JSON)."""
-    path.write_text(json.dumps(document, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    """Write the truth file."""
+    path.write_text(truth_text(document), encoding="utf-8")
 
 
 def load_truth(path: Path) -> dict[str, Any]:
