@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import json
 import os
 import re
 import shutil
@@ -545,7 +546,8 @@ def _times(out: str) -> list[float]:
     return [float(m) for m in re.findall(r"^t=\s*(-?[0-9.]+)s", out, flags=re.MULTILINE)]
 
 
-def test_demo_lines_are_in_time_order_and_end_on_the_last_frame() -> None:
+def test_demo_lines_are_in_time_order_and_end_on_the_last_frame(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """At 100x the car outran the daemon: NO_DATA frames stamped at the end of the drive were
     printed between the frames of its middle (t=273.0 s, then 185.7 s, 273.4 s, 190.8 s ...),
     and the daemon's last log line said "class REDUCED" under the last frame's NOT_AVAILABLE."""
@@ -557,6 +559,20 @@ def test_demo_lines_are_in_time_order_and_end_on_the_last_frame() -> None:
     assert "NOT_AVAILABLE qualifier NO_DATA" in frames[-1]
     assert "NO_DATA" not in "".join(frames[2:-1])  # no stale frame in the middle
     assert "stopped:" not in proc.stderr and "class REDUCED" not in proc.stderr
+    # the score is replay --truth's for the same drive (10 verdicts, 1 wrong, 0 dangerous)
+    summary = re.fullmatch(r"demo: (\d+) brakes classified \((\d+) without a verdict\), "
+                           r"(\d+) wrong, (\d+) dangerous .*", proc.stdout.splitlines()[-1])
+    assert summary is not None
+    log, truth = tmp_path / "mixed.log", tmp_path / "mixed.json"
+    assert main(["simulate", "--scenario", "mixed", "--maneuvers", "12", "--out", str(log),
+                 "--truth", str(truth), "--no-progress"]) == 0
+    assert main(["replay", str(log), "--config", str(REPO / "examples" /
+                 "four_wheel_braking.yaml"), "--truth", str(truth), "--json",
+                 "--no-progress"]) == 0
+    scored = json.loads(capsys.readouterr().out.splitlines()[-1])["truth"]
+    assert [int(x) for x in summary.groups()] == [
+        scored["classified"], scored["maneuvers"] - scored["classified"],
+        scored["misclassified"], scored["dangerous"]]
 
 
 def test_demo_never_counts_a_brake_without_a_verdict_as_wrong() -> None:
