@@ -12,6 +12,7 @@ Targets: ≤ 10 µs per sample; 100-tap design < 0.5 s.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import statistics
 import sys
@@ -82,6 +83,36 @@ def bench_update(cfg: EstimatorConfig, taps: tuple[float, ...], repeats: int) ->
     }
 
 
+def bench_observer(cfg: EstimatorConfig, taps: tuple[float, ...], repeats: int
+                   ) -> dict[str, float]:
+    """Four braked wheels, no reference wheel: per sample one accelerometer value and one wheel
+    sample through the ground-speed observer, then the estimator (as the frame processor
+    calls them)."""
+    from service.core.ground_speed import make_ground_speed_source
+
+    samples = _samples(EstimatorConfig(), 6)
+    n = len(samples)
+    period = cfg.sampling.period_s
+    accel = [0.0]
+    for (_, a), (_, b) in itertools.pairwise(samples):
+        accel.append(((b[2] + b[3]) - (a[2] + a[3])) / (2.0 * period))
+
+    def run() -> None:
+        est = FrictionEstimator(cfg, taps)
+        source = make_ground_speed_source(cfg)
+        update = est.update
+        for (t, w), a in zip(samples, accel, strict=True):
+            source.on_accel(t, a)
+            g = source.on_wheels(t, w, False, None)  # type: ignore[arg-type]
+            if g is None:
+                update(t, w)
+            else:
+                update(t, w, g.v_mps, False, t, g.sigma_mps)
+
+    per = _median_per_sample(run, n, repeats)
+    return {"samples": n, "update_us": per * 1e6, "samples_per_s": 1.0 / per}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
@@ -101,6 +132,12 @@ def main() -> int:
         }
     )
     results["two_braked_wheels"] = bench_update(two, design.taps, args.repeats)
+    four = base.model_copy(update={
+        "braking": BrakingConfig(braked_wheels=["fl", "fr", "rl", "rr"],
+                                 brake_share={"fl": 0.35, "fr": 0.35, "rl": 0.15, "rr": 0.15}),
+        "velocity": VelocityConfig(reference_wheels=[]),
+    })
+    results["four_wheels_observer"] = bench_observer(four, design.taps, args.repeats)
     design_times = [design_ofd(100, 2e-4, 0.04).solve_time_s for _ in range(args.repeats)]
     wall = []
     for _ in range(3):
@@ -123,6 +160,10 @@ def main() -> int:
             f"{r['loop_floor_us']:.2f} us, 40-tap FIR alone {r['fir_only_us']:.2f} us "
             f"(ratio {r['ratio_to_fir']:.1f}x)"
         )
+    r = results["four_wheels_observer"]
+    assert isinstance(r, dict)
+    print(f"four_wheels_observer: {r['update_us']:6.2f} us/sample median (observer + estimator, "
+          f"{r['samples']} samples)")
     d = results["design_100_taps"]
     assert isinstance(d, dict)
     print(

@@ -14,6 +14,7 @@ Writes ``OUT/traction.md``. Deterministic outside its timing line.
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import sys
 import time
@@ -39,7 +40,8 @@ TARGET_FIRST = 5
 TARGET_DRY_REDUCED = 0.10
 
 
-def run_seed(n: int, seed: int) -> tuple[TractionScore, Score, float]:
+def run_seed(n: int, seed: int, override: dict[str, dict[str, object]] | None = None
+             ) -> tuple[TractionScore, Score, float]:
     """Simulate and replay one drive; (traction score, brake score, seconds)."""
     t0 = time.perf_counter()
     program = build_program("traction", n, seed)
@@ -49,6 +51,8 @@ def run_seed(n: int, seed: int) -> tuple[TractionScore, Score, float]:
     drive = rt.Drive(program, seed, frames, truth, np.zeros((0, 3)), sim.sim_time_s, 0.0,
                      SimulationConfig())
     cfg = load_config(REPO / CONFIG)
+    if override:
+        cfg = rt.derive(cfg, **override)
     run = rt.run_pipeline(drive, cfg, CONFIG)
     traction = score_traction([a.to_json() for a in sim.accelerations], run.vehicle_events)
     brakes = score([m.to_json() for m in truth], run.vehicle_events)
@@ -60,13 +64,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--maneuvers", type=int, default=80)
     ap.add_argument("--seeds", default="101,102,103")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--override", type=json.loads, default=None,
+                    help='estimator sections to change, JSON: \'{"traction": {"mu_cut": 0.2}}\'')
     args = ap.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
     rows, totals = [], {"acc": 0, "verdicts": 0, "dry": 0, "dry_red": 0, "danger": 0}
     firsts: list[int | None] = []
     timing = []
     for seed in seeds:
-        t, b, secs = run_seed(args.maneuvers, seed)
+        t, b, secs = run_seed(args.maneuvers, seed, args.override)
         timing.append(f"seed {seed}: {secs:.0f} s")
         firsts += t.to_first
         totals["acc"] += t.accelerations

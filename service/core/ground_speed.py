@@ -303,6 +303,15 @@ class GroundSpeedObserver:
         sigma = math.sqrt(max(pvv, 0.0) + self._sys * self._sys)
         return GroundSpeedEstimate(t_s, v, sigma, self._b, a, trusted)
 
+    def acceleration(self) -> float:
+        """The acceleration in use at the latest state, offset and pitch removed, m/s² (NaN
+        without a fresh accelerometer value)."""
+        t = self._t
+        a_m = self._accel(t) if t is not None else None
+        if a_m is None:
+            return math.nan
+        return (a_m - self._b) * self._scale
+
     def advance(self, t_s: float) -> None:
         """Run the prediction to ``t_s`` (a sample with nothing to measure)."""
         if self._t is not None and t_s < self._t:
@@ -379,12 +388,10 @@ class GroundSpeedSource:
         """An accelerometer value, m/s² forward positive (sign and unit already applied)."""
         self.observer.on_accel(t_s, accel_mps2)
 
-    def _advanced(self, t_s: float, z: float, age_s: float) -> float:
-        """``z`` measured ``age_s`` before ``t_s``, advanced to ``t_s``."""
-        est = self.observer.estimate(t_s)
-        if est is None or est.accel_mps2 != est.accel_mps2:
-            return z
-        return z + est.accel_mps2 * age_s
+    def _advanced(self, z: float, age_s: float) -> float:
+        """``z`` measured ``age_s`` before the observer's latest state, advanced to it."""
+        a = self.observer.acceleration()
+        return z if a != a else z + a * age_s
 
     def on_sensor_speed(self, t_s: float, speed_mps: float) -> None:
         """An independent ground-speed sensor's value at ``t_s``."""
@@ -396,7 +403,7 @@ class GroundSpeedSource:
         obs = self.observer
         if obs.started:
             obs.advance(t_s)
-        obs.measure(t_s, self._advanced(t_s, speed_mps, s.gnss_latency_s), s.gnss_noise_mps)
+        obs.measure(t_s, self._advanced(speed_mps, s.gnss_latency_s), s.gnss_noise_mps)
 
     def on_wheels(
         self,
@@ -412,8 +419,7 @@ class GroundSpeedSource:
         obs = self.observer
         if obs.started:
             obs.advance(t_s)
-        prior = obs.estimate(t_s)
-        accel = prior.accel_mps2 if prior is not None else math.nan
+        accel = obs.acceleration() if obs.started else math.nan
         if braking is None:
             braking = accel == accel and accel < -s.brake_decel_mps2
         if driving is None:
@@ -430,7 +436,7 @@ class GroundSpeedSource:
             z = self._axle_mean(wheels_mps, trusted)
             if z is not None:
                 noise = obs.settings.wheel_noise_mps / math.sqrt(len(trusted))
-                used = obs.measure(t_s, self._advanced(t_s, z, s.wheel_lag_s), noise)
+                used = obs.measure(t_s, self._advanced(z, s.wheel_lag_s), noise)
         est = obs.estimate(t_s, used)
         self.last = est
         return est
