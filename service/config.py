@@ -274,8 +274,10 @@ class TractionConfig(_Model):
     end_mu: Annotated[float, Field(gt=0, lt=0.5, allow_inf_nan=False)] = 0.05
     end_hold_s: Annotated[float, Field(ge=0, le=5, allow_inf_nan=False)] = 0.2
     max_duration_s: Annotated[float, Field(gt=0.5, le=120, allow_inf_nan=False)] = 20.0
-    mu_cut: Annotated[float, Field(gt=0.05, lt=1.0, allow_inf_nan=False)] = 0.15
-    """µ at which the traction slope is read."""
+    mu_cut: Annotated[float, Field(gt=0.05, lt=1.0, allow_inf_nan=False)] = 0.2
+    """µ at which the traction slope is read. Chosen on the traction program's tuning drive
+    (seed 1, 80 brakes): at 0.15 (the fit spans 0.07-0.15) 8 of 41 dry accelerations were
+    called REDUCED, at 0.2 none, with 4 of 6 soapy blocks found within 3 accelerations."""
     min_mu_span: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.06
     """The fitted points' µ must span this much (the traction range is narrow)."""
     max_slip: Annotated[float, Field(gt=0.01, lt=1, allow_inf_nan=False)] = 0.15

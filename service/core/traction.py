@@ -8,7 +8,7 @@ applies unchanged with the signs turned: each driven wheel's µ = F/n / Nᵢ (an
 shares the torque equally between the n driven wheels) and slip s = (rω − v)/v > 0, fitted by
 the same segmentation and RLS (:class:`service.core.maneuver.ManeuverTracker`, fed −µ and −s so
 that an acceleration looks like a brake to it) and read at the traction tier's own µcut
-(``estimator.traction.mu_cut``, 0.15 by default: everyday accelerations reach 0.1-0.3).
+(``estimator.traction.mu_cut``, 0.2 by default: everyday accelerations reach 0.1-0.3).
 
 The tier has its own reference k*_traction (a :class:`service.core.reference.TierReference`),
 calibrated from accelerations made within ``calibration_window_s`` after a braking verdict
