@@ -31,3 +31,12 @@ def taps_for(cfg: EstimatorConfig) -> tuple[float, ...]:
 @pytest.fixture
 def default_config() -> EstimatorConfig:
     return EstimatorConfig()
+
+
+@pytest.fixture(autouse=True)
+def _private_user_cache(tmp_path_factory: pytest.TempPathFactory,
+                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A tap cache that cannot be written falls back to the user's cache
+    (``$XDG_CACHE_HOME/roadfriction``): each test, and each process it starts, gets its own,
+    so that no test writes into the real home directory or sees another test's designs."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("user-cache")))

@@ -30,7 +30,7 @@ from service.core.differentiators import (
     savitzky_golay,
 )
 from service.core.fir import StreamingFIR
-from service.core.ofd import OFDDesign, design_ofd, worst_case_mse
+from service.core.ofd import OFDDesign, design_ofd, worst_case_mse, worst_case_mse_lower_bound
 from service.errors import FilterDesignError
 
 # Hypothesis: the first design of a session pays the ~1 s cvxpy import, so no deadline.
@@ -282,6 +282,60 @@ def test_ofd_is_a_minimum_among_ramp_exact_filters(params, seed, size):
     # 1e-7, not 1e-9: the interior-point solver stops within its gap tolerance (the 40-tap
     # fig 4.9 design sits ~1e-8 relative above the true optimum; a 1e-6 step can find that).
     assert j_ofd <= worst_case_mse(other, d2, sigma2, delay) * (1 + 1e-7)
+
+
+# The certified lower bound on the optimum (what a stored design is checked against on load).
+
+
+@pytest.mark.parametrize("params", [*DESIGN_GRID, (40, 2e-4, 0.04, 1), (100, 1e-4, 0.1, 2)])
+def test_lower_bound_certifies_each_design_as_optimal(params):
+    """The bound read off a solved design meets its worst-case MSE: without a solver, numpy
+    proves the taps optimal to about 1e-8 (the solver's own tolerance)."""
+    _, d2, sigma2, delay = params
+    design = _design(*params)
+    bound = worst_case_mse_lower_bound(design.taps, d2, sigma2, delay)
+    assert bound <= design.worst_case_mse * (1 + 1e-12)
+    assert design.worst_case_mse - bound <= 1e-7 * design.worst_case_mse, (
+        design.worst_case_mse, bound)
+
+
+@FAST
+@given(
+    params=st.sampled_from(DESIGN_GRID),
+    seed=st.integers(0, 2**32 - 1),
+    size=st.sampled_from([1e-6, 1e-3, 1e-1, 10.0]),
+)
+def test_lower_bound_from_any_taps_never_exceeds_the_optimum(params, seed, size):
+    """Weak duality: whatever ramp-exact taps the dual point is read from, the bound is at most
+    the optimum (here: the design's J, itself within ~1e-8 of it)."""
+    length, d2, sigma2, delay = params
+    basis = _ramp_exact_basis(length)
+    direction = basis @ np.random.default_rng(seed).standard_normal(basis.shape[1])
+    other = _taps(*params) + direction * (size / np.linalg.norm(direction))
+    bound = worst_case_mse_lower_bound(other, d2, sigma2, delay)
+    assert bound <= _design(*params).worst_case_mse * (1 + 1e-7)
+
+
+@pytest.mark.parametrize("d2", [0.0, 0.1, 0.7, 3.0])
+@pytest.mark.parametrize("sigma2", [0.01, 0.25, 2.0])
+def test_lower_bound_is_the_closed_form_optimum_m3(d2, sigma2):
+    s = 3 * sigma2 / (d2**2 + 6 * sigma2)
+    optimum = [1 - s, 2 * s - 1, -s]
+    j_expected = d2**2 * s**2 + sigma2 * (6 * s**2 - 6 * s + 2)
+    assert math.isclose(worst_case_mse_lower_bound(optimum, d2, sigma2, 1), j_expected,
+                        rel_tol=1e-12)
+
+
+@pytest.mark.parametrize("name", sorted(OTHERS))
+def test_lower_bound_exposes_a_filter_that_is_not_the_optimum(name):
+    """The comparison differentiators are exact on ramps too: only the bound tells that they
+    are not the minimax design (J well above what they certify)."""
+    length, d2, sigma2, delay = 40, 0.001, 0.33, 1
+    taps = OTHERS[name](length, delay)
+    j = worst_case_mse(taps, d2, sigma2, delay)
+    bound = worst_case_mse_lower_bound(taps, d2, sigma2, delay)
+    assert bound <= _design(length, d2, sigma2, delay).worst_case_mse * (1 + 1e-9)
+    assert j - bound > 0.05 * j, (name, j, bound)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -38,7 +38,7 @@ import pytest
 
 from conftest import REPO
 from service.config import DifferentiatorConfig
-from service.core.ofd import OFDDesign, solver_version
+from service.core.ofd import OFDDesign
 from service.io.config_file import load_config
 from service.io.state_file import load_state, write_state
 from service.io.tap_cache import TapCache, packaged_designs, save_packaged
@@ -506,7 +506,7 @@ def test_state_file_is_0600_whatever_the_umask(tmp_path: Path, mask: int) -> Non
 
 
 def _default_design() -> OFDDesign:
-    """The shipped default design, keyed for the installed solver (no solve needed)."""
+    """The shipped default design (no solve needed)."""
     cfg = DifferentiatorConfig()
     (design,) = [
         d for d in packaged_designs().values()
@@ -514,7 +514,7 @@ def _default_design() -> OFDDesign:
         == (cfg.length, cfg.second_difference_bound_mps, cfg.noise_variance_m2ps2,
             cfg.delay_samples)
     ]
-    return dataclasses.replace(design, solver_version=solver_version())
+    return design
 
 
 @pytest.mark.parametrize("mask", [0o000, 0o022], ids=lambda m: f"umask{m:03o}")

@@ -439,7 +439,8 @@ def test_daemon_does_not_save_over_a_calibration_it_could_not_read(
     assert daemon.stats.state_save_error == f"unreadable: {name}"
     held = [r.getMessage() for r in caplog.records if "until it can be read" in r.getMessage()]
     assert len(held) == 1 and str(state) in held[0]  # once, not once per attempt
-    assert sorted(os.listdir(tmp_path)) == ["cache", "calibration.json"]
+    # Nothing else: no temp file, and no tap cache either (the shipped taps are used).
+    assert sorted(os.listdir(tmp_path)) == ["calibration.json"]
 
 
 def test_daemon_restores_the_calibration_once_it_reads_again(
@@ -489,7 +490,7 @@ def test_daemon_device_as_state_is_neither_renamed_nor_replaced(device: Path) ->
     daemon = _daemon(device.parent, device, reset_state=True)
     assert daemon.run(max_seconds=0.1) == 0
     assert daemon.stats.state_save_error == "not a regular file"
-    assert _is_device(device) and sorted(os.listdir(device.parent)) == ["cache", device.name]
+    assert _is_device(device) and os.listdir(device.parent) == [device.name]  # no tap cache
 
 
 def test_daemon_still_sets_its_own_corrupt_state_aside(tmp_path: Path) -> None:

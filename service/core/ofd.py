@@ -18,6 +18,7 @@ found by convex optimisation (recipe of section 4.5, steps 4-6).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass
 from importlib.metadata import PackageNotFoundError, version
@@ -85,6 +86,60 @@ def exactness_residual(taps: npt.ArrayLike, delay: int = 1) -> tuple[float, floa
     return float(residual[0]), float(residual[1])
 
 
+def worst_case_mse_lower_bound(
+    taps: npt.ArrayLike, d2: float, sigma2: float, delay: int = 1
+) -> float:
+    """A lower bound on the optimum J* of problem 4.11, certified by weak duality and tight
+    (to rounding) when ``taps`` are that optimum: ``worst_case_mse(taps, …)`` minus this bound
+    is how far ``taps`` can be from optimal, checked with numpy alone (no solver).
+
+    Why it bounds: for any vector y, ‖u‖₁² ≥ 2yᵀu − ‖y‖∞², so for every filter exact on ramps
+    J ≥ D(y) = min over A(c − w) = 0 of [2yᵀT2ᵀT1ᵀ(c − w) + σ²‖w‖²] − ‖y‖∞², a quadratic
+    minimised in closed form. The dual point y is read off ``taps``: at the optimum y is the
+    subgradient multiplier of the stationarity condition T1·T2·y + Aᵀμ = σ²w, which the
+    difference structure of T1·T2 = −Δ2·L² inverts exactly (two first differences); and,
+    where the bias weights u are clearly non-zero, y = ‖u‖₁·sign(u). The larger of the two
+    bounds is returned (both are valid for any taps; each is the tighter in part of the range
+    of designs). −inf where neither is finite (for example a Δ2 so small that y overflows).
+    """
+    w = np.asarray(taps, dtype=np.float64)
+    length = w.size
+    c = ideal_difference(length, delay)
+    bias = bias_matrix(length, d2)
+    a = exactness_matrix(length)
+    u = bias @ (c - w)
+    norm_u = float(np.sum(np.abs(u)))
+    y = np.zeros(length)
+    with np.errstate(all="ignore"):
+        if d2 > 0:
+            # Rows i ≥ 1 of the stationarity condition: −Δ2·(L²y)ᵢ + μ₀ − μ₁·i = σ²wᵢ, and row 0
+            # gives μ₀ = σ²w₀. L restricted to indices ≥ 1 is a lower triangle of ones, whose
+            # inverse is the first difference. μ₁ moves y₁ alone, which enters no bias weight
+            # (u₁ is the ramp residual, 0): y₁ = 0 keeps ‖y‖∞ least.
+            r = sigma2 * (w[0] - w[1:]) / d2
+            y[1:] = np.diff(np.diff(r, prepend=0.0), prepend=0.0)
+            y[1] = 0.0
+        signed = np.clip(y, -norm_u, norm_u)
+        clear = np.abs(u) > 1e-3 * float(np.max(np.abs(u))) if norm_u > 0 else np.zeros(
+            length, dtype=bool)
+        signed[clear] = norm_u * np.sign(u[clear])
+        bounds = [_dual_value(point, c, bias, a, sigma2) for point in (y, signed)]
+    finite = [b for b in bounds if math.isfinite(b)]
+    return max(finite) if finite else -math.inf
+
+
+def _dual_value(
+    y: FloatArray, c: FloatArray, bias: FloatArray, a: FloatArray, sigma2: float
+) -> float:
+    """D(y) of :func:`worst_case_mse_lower_bound`, in the error taps e = c − w: the minimum of
+    2gᵀe + σ²‖c − e‖² (g = biasᵀy) over Ae = 0 is at the projection of c − g/σ² onto the null
+    space of A."""
+    g = bias.T @ y
+    e0 = c - g / sigma2
+    e = e0 - a.T @ np.linalg.solve(a @ a.T, a @ e0)
+    return float(2.0 * (g @ e) + sigma2 * np.sum((c - e) ** 2) - np.max(np.abs(y)) ** 2)
+
+
 @dataclass(frozen=True)
 class OFDDesign:
     """A designed filter with the inputs that determine it and its figures of merit."""
@@ -133,7 +188,9 @@ class OFDDesign:
 
 
 def solver_version() -> str:
-    """cvxpy and solver versions; part of every cache key, since they can change the taps."""
+    """cvxpy and solver versions, recorded with every design (which solver made it). Not part
+    of the tap cache key: a stored design is checked against its problem instead
+    (:func:`worst_case_mse_lower_bound`), so that it serves any installed solver."""
     parts = []
     for dist in ("cvxpy", SOLVER.lower()):
         try:
