@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from vcan_link import CHANNEL, VCAN_MARKS, vcan_available
+from vcan_link import CHANNEL, VCAN_MARKS, sayer, vcan_available
 
 REPO = Path(__file__).resolve().parents[1]
 RF_ID = 0x3E0
@@ -85,15 +85,7 @@ if vcan_available():  # python-can and the service stack only where the tests ca
 @pytest.fixture(scope="module")
 def say(request: pytest.FixtureRequest) -> Callable[[str], None]:
     """Print a measured figure on the console, also under ``-q`` and output capture."""
-    reporter = request.config.pluginmanager.get_plugin("terminalreporter")
-    capture = request.config.pluginmanager.get_plugin("capturemanager")
-
-    def _say(text: str) -> None:
-        if reporter is None:
-            return
-        with capture.global_and_fixture_disabled() if capture else contextlib.nullcontext():
-            reporter.write_line(f"[vcan-daemon] {text}")
-    return _say
+    return sayer(request, "vcan-daemon")
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,9 @@ kernel that has one; the development host's kernel has no CAN at all)."""
 
 from __future__ import annotations
 
+import contextlib
 import socket
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -31,3 +33,17 @@ VCAN_MARKS = [
     ),
 ]
 """``pytestmark`` of a vcan test module."""
+
+
+def sayer(request: pytest.FixtureRequest, tag: str) -> Callable[[str], None]:
+    """Print a measured figure as ``[tag] text`` on the console, also under ``-q`` and output
+    capture (the ``say`` fixtures of the vcan tests)."""
+    reporter = request.config.pluginmanager.get_plugin("terminalreporter")
+    capture = request.config.pluginmanager.get_plugin("capturemanager")
+
+    def _say(text: str) -> None:
+        if reporter is None:
+            return
+        with capture.global_and_fixture_disabled() if capture else contextlib.nullcontext():
+            reporter.write_line(f"[{tag}] {text}")
+    return _say

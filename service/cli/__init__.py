@@ -29,10 +29,10 @@ from collections.abc import Sequence
 from typing import Any, TextIO, cast
 
 from service import __version__
-from service.cli import check_config, demo, design_filter, estimate, replay, run, simulate
+from service.cli import check_config, demo, design_filter, estimate, monitor, replay, run, simulate
 from service.errors import EX_IOERR, ConfigError, RoadFrictionError
 
-COMMANDS = (demo, run, replay, simulate, estimate, check_config, design_filter)
+COMMANDS = (demo, run, monitor, replay, simulate, estimate, check_config, design_filter)
 
 EXIT_INTERRUPTED = 130
 """Ctrl-C: 128 + SIGINT, as the shell reports a program the signal ended."""
