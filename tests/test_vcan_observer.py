@@ -25,9 +25,8 @@ from test_vcan_daemon import (
     play,
     read_candump_log,
     rf_frames,
-    say,  # noqa: F401  (the fixture)
 )
-from vcan_link import VCAN_MARKS, vcan_available
+from vcan_link import VCAN_MARKS, sayer, vcan_available
 
 pytestmark = VCAN_MARKS
 REPO = Path(__file__).resolve().parents[1]
@@ -78,7 +77,13 @@ def _config(tmp: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory: pytest.TempPathFactory, say: Callable[[str], None]  # noqa: F811
+def say(request: pytest.FixtureRequest) -> Callable[[str], None]:
+    """Print a measured figure on the console, also under ``-q`` and output capture."""
+    return sayer(request, "vcan-observer")
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory, say: Callable[[str], None]
          ) -> tuple[Path, list[tuple[float, int, bytes]]]:
     if shutil.which("candump") is None:
         pytest.skip("needs candump (can-utils) to record the bus")
@@ -114,7 +119,7 @@ def live(tmp_path_factory: pytest.TempPathFactory, say: Callable[[str], None]  #
 
 
 def test_live_equals_the_frame_path_over_the_delivered_frames(
-    live: tuple[Path, list[tuple[float, int, bytes]]], say: Callable[[str], None]  # noqa: F811
+    live: tuple[Path, list[tuple[float, int, bytes]]], say: Callable[[str], None]
 ) -> None:
     from service.io.config_file import load_config
     from service.startup import build_pipeline

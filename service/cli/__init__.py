@@ -55,6 +55,7 @@ try:  # the command modules import python-can, cantools, numpy: a Ctrl-C may lan
         demo,
         design_filter,
         estimate,
+        monitor,
         replay,
         run,
         simulate,
@@ -62,7 +63,7 @@ try:  # the command modules import python-can, cantools, numpy: a Ctrl-C may lan
 except KeyboardInterrupt:
     raise SystemExit(EXIT_INTERRUPTED) from None
 
-COMMANDS = (demo, run, replay, simulate, estimate, check_config, design_filter)
+COMMANDS = (demo, run, monitor, replay, simulate, estimate, check_config, design_filter)
 EXIT_BROKEN_PIPE = 141
 """stdout is a pipe nobody reads any more: 128 + SIGPIPE, as the shell reports ``cat``."""
 
