@@ -8,9 +8,13 @@ to a default. Loading a file is an adapter's job: see :mod:`service.io.config_fi
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+G_MPS2 = 9.81
+"""Standard gravity, m/s² (static loads against mass)."""
 
 Wheel = Literal["fl", "fr", "rl", "rr"]
 WHEELS: tuple[Wheel, ...] = ("fl", "fr", "rl", "rr")
@@ -39,15 +43,26 @@ class PerWheel(_Model):
 
 
 class VehicleConfig(_Model):
-    """Vehicle parameters; defaults are the thesis's test car (table A.1, A.2)."""
+    """Vehicle parameters; defaults are the thesis's test car (table A.1, A.2).
+
+    Every value is bounded by what a road vehicle can be (a 100 kg micro car to a 60 t truck),
+    and the values are checked against each other: the static loads add up to the weight and
+    split between the axles as the centre of gravity says, the pitch inertia is the mass at a
+    radius of gyration a vehicle can have, the centre of gravity is below the wheelbase's
+    height. A value outside these is a unit or typing mistake, not a car.
+    """
 
     mass_kg: Annotated[float, Field(gt=100, lt=60000, allow_inf_nan=False)] = 2000.0
     cg_to_front_axle_m: Annotated[float, Field(gt=0.1, lt=10, allow_inf_nan=False)] = 1.36
     cg_to_rear_axle_m: Annotated[float, Field(gt=0.1, lt=10, allow_inf_nan=False)] = 1.62
     cg_height_m: Annotated[float, Field(gt=0.05, lt=5, allow_inf_nan=False)] = 0.49
-    pitch_inertia_kgm2: PositiveFloat = 2549.0
-    rolling_resistance_n: NonNegativeFloat = 172.0
-    drag_coefficient_kg_per_m: NonNegativeFloat = 0.53
+    pitch_inertia_kgm2: Annotated[float, Field(ge=5, le=1e6, allow_inf_nan=False)] = 2549.0
+    """About the centre of gravity, kg·m² (a car 1500-4000; m·k² with k the radius of
+    gyration, 0.3-4 m)."""
+    rolling_resistance_n: Annotated[float, Field(ge=0, le=30000, allow_inf_nan=False)] = 172.0
+    """Total, N: at most 5 % of the weight (tyres on a road: 0.5-3 %)."""
+    drag_coefficient_kg_per_m: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 0.53
+    """½·ρ·c_d·A, kg/m (a car 0.3-0.6, a truck up to about 5)."""
     static_load_n: PerWheel = PerWheel(fl=5297.0, fr=5396.0, rl=4416.0, rr=4513.0)
     effective_radius_m: PerWheel = PerWheel(fl=0.321, fr=0.321, rl=0.321, rr=0.321)
     drive: Literal["front", "rear", "all"] = "front"
@@ -68,6 +83,41 @@ class VehicleConfig(_Model):
         for wheel, r in zip(WHEELS, self.effective_radius_m.as_tuple(), strict=True):
             if not 0.1 <= r <= 1.0:
                 raise ValueError(f"effective_radius_m.{wheel} = {r} m is outside [0.1, 1.0] m")
+        return self
+
+    @model_validator(mode="after")
+    def _a_vehicle(self) -> VehicleConfig:
+        weight = self.mass_kg * G_MPS2
+        loads = self.static_load_n.as_tuple()
+        total = sum(loads)
+        if not 0.5 * weight <= total <= 1.5 * weight:
+            raise ValueError(
+                f"static_load_n adds up to {total:,.0f} N but mass_kg {self.mass_kg:g} weighs "
+                f"{weight:,.0f} N: the four static loads are the car's weight (in N, not kg)")
+        for wheel, load in zip(WHEELS, loads, strict=True):
+            if load > 0.5 * total:
+                raise ValueError(f"static_load_n.{wheel} = {load:g} N is more than half of the "
+                                 f"car's {total:,.0f} N: no wheel carries half a car")
+        front_share = (loads[0] + loads[1]) / total
+        cg_share = self.cg_to_rear_axle_m / self.wheelbase_m
+        if abs(front_share - cg_share) > 0.15:
+            raise ValueError(
+                f"static_load_n puts {front_share:.0%} of the weight on the front axle, but "
+                f"the centre of gravity (cg_to_front_axle_m, cg_to_rear_axle_m) puts "
+                f"{cg_share:.0%} there: one of them is wrong")
+        if self.cg_height_m >= self.wheelbase_m:
+            raise ValueError(f"cg_height_m {self.cg_height_m:g} m is not below the wheelbase "
+                             f"{self.wheelbase_m:g} m: such a vehicle overturns when it brakes")
+        gyration = math.sqrt(self.pitch_inertia_kgm2 / self.mass_kg)
+        if not 0.3 <= gyration <= 4.0:
+            raise ValueError(
+                f"pitch_inertia_kgm2 {self.pitch_inertia_kgm2:g} kg·m² for mass_kg "
+                f"{self.mass_kg:g} is a radius of gyration of {gyration:.3g} m; a vehicle's is "
+                "0.3-4 m (a car about 1.1 m: 2000 kg, 2500 kg·m²)")
+        if self.rolling_resistance_n > 0.05 * weight:
+            raise ValueError(
+                f"rolling_resistance_n {self.rolling_resistance_n:g} N is more than 5 % of the "
+                f"car's weight ({weight:,.0f} N); tyres on a road roll at 0.5-3 %")
         return self
 
 
@@ -203,9 +253,12 @@ class NormalForceConfig(_Model):
     """Normal-force model: quasi-static load transfer, or the pitch model of appendix B."""
 
     model: Literal["quasi_static", "pitch"] = "quasi_static"
-    suspension_stiffness_n_per_m: PositiveFloat = 30000.0
-    """Per-wheel spring rate c of eq. 5.1 (not given in the thesis; a mid-size car's value)."""
-    suspension_damping_ns_per_m: PositiveFloat = 3000.0
+    suspension_stiffness_n_per_m: Annotated[float, Field(ge=1000, le=2e6,
+                                                         allow_inf_nan=False)] = 30000.0
+    """Per-wheel spring rate c of eq. 5.1 (not given in the thesis; a mid-size car's value;
+    cars 15-300 kN/m)."""
+    suspension_damping_ns_per_m: Annotated[float, Field(ge=100, le=2e5,
+                                                        allow_inf_nan=False)] = 3000.0
     """Per-wheel damper rate d of eq. 5.1 (not given in the thesis; a mid-size car's value)."""
 
 
@@ -220,7 +273,7 @@ class RLSConfig(_Model):
 
     forgetting_factor: Annotated[float, Field(gt=0.9, le=1.0, allow_inf_nan=False)] = 1.0
     initial_covariance: Annotated[float, Field(ge=1, le=1e9, allow_inf_nan=False)] = 1e4
-    min_points: Annotated[int, Field(ge=3)] = 10
+    min_points: Annotated[int, Field(ge=3, le=100_000)] = 10
     min_mu_span: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.1
     """The fitted points' µ must span at least this much before k is trusted."""
 
@@ -239,7 +292,7 @@ class ManeuverConfig(_Model):
     the light tier off."""
     max_slip: Annotated[float, Field(gt=0.01, lt=1, allow_inf_nan=False)] = 0.15
     """|slip| beyond this marks the wheel unstable (locking): later points are not fitted."""
-    max_slip_rate_per_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 2.0
+    max_slip_rate_per_s: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)] = 2.0
     """|d slip/dt| beyond this marks the wheel unstable (a wheel running away into lock)."""
 
     @model_validator(mode="after")
@@ -311,7 +364,8 @@ class ClassifierConfig(_Model):
     """Optional LOW level: k_µcut / k* below this is LOW instead of REDUCED."""
     high_bound_mu: Annotated[float, Field(gt=0.1, lt=2, allow_inf_nan=False)] = 0.71
     """µmax that a HIGH verdict promises; a stable demand beyond it proves HIGH on its own."""
-    max_age_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 600.0
+    max_age_s: Annotated[float, Field(gt=0, le=86400, allow_inf_nan=False)] = 600.0
+    """An estimate older than this is no longer the road under the car (at most a day)."""
     light_high_ratio: Annotated[float, Field(gt=0, lt=2, allow_inf_nan=False)] | None = None
     """The light tier's HIGH line (k at ``maneuver.light_mu_cut`` over its own reference);
     ``null``: a light brake never says HIGH. Its fit spans half the µ range of a 0.4 fit, and
@@ -328,8 +382,8 @@ class ClassifierConfig(_Model):
     max_plausible_mu: Annotated[float, Field(gt=0.5, le=3, allow_inf_nan=False)] = 1.3
     """A held friction demand beyond this is no road tyre's: the maneuver's inputs are wrong."""
     plausible_k: tuple[
-        Annotated[float, Field(gt=0, allow_inf_nan=False)],
-        Annotated[float, Field(gt=0, allow_inf_nan=False)],
+        Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)],
+        Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)],
     ] = (5.0, 100.0)
     """Range of slip slopes a passenger-car tyre can have (µ per unit slip)."""
     max_wheel_spread: Annotated[float, Field(gt=0, le=3, allow_inf_nan=False)] = 0.35
@@ -344,6 +398,10 @@ class ClassifierConfig(_Model):
             raise ValueError("light_high_ratio must be above light_reduced_ratio")
         if self.plausible_k[0] >= self.plausible_k[1]:
             raise ValueError("plausible_k must be [low, high] with low < high")
+        if not self.plausible_k[0] <= self.k_star_factory <= self.plausible_k[1]:
+            raise ValueError(f"k_star_factory {self.k_star_factory:g} is outside plausible_k "
+                             f"{list(self.plausible_k)}: the factory reference would be "
+                             "called implausible")
         return self
 
 
@@ -375,6 +433,11 @@ class FilesConfig(_Model):
 
 
 CanName = Annotated[str, Field(min_length=1, max_length=256)]
+INPUT_CYCLE_S = (0.001, 10.0)
+"""Cycle times a vehicle's input message can have, s (``GenMsgCycleTime`` is in ms)."""
+OUTPUT_CYCLE_S = (0.01, 10.0)
+"""Cycle times the published frame may have, s: at 10 ms it is 100 frames/s, about 3 % of a
+500 kbit/s bus; faster, a catch-up after a stall floods the bus."""
 SpeedUnitName = Literal["km/h", "m/s", "mph", "rad/s", "rpm"]
 
 
@@ -396,7 +459,7 @@ class QualifierSignalConfig(_Model):
     one of ``ok_raw``."""
 
     signal: CanName
-    ok_raw: list[Annotated[int, Field(ge=0)]] = Field(default=[0], min_length=1)
+    ok_raw: list[Annotated[int, Field(ge=0, le=0xFFFFFFFF)]] = Field(default=[0], min_length=1)
 
 
 class VelocitySignalConfig(_Model):
@@ -467,6 +530,13 @@ class CounterConfig(_Model):
     modulus: Annotated[int, Field(ge=2, le=1 << 16)] = 15
     max_delta: Annotated[int, Field(ge=1, le=1 << 15)] = 3
 
+    @model_validator(mode="after")
+    def _delta_below_modulus(self) -> CounterConfig:
+        if self.max_delta >= self.modulus:
+            raise ValueError(f"max_delta {self.max_delta} must be below modulus "
+                             f"{self.modulus}: every step would pass the check")
+        return self
+
 
 class ChecksumConfig(_Model):
     """A checksum signal (one whole byte). ``data_id``: the E2E data ID; default: the message's
@@ -484,7 +554,9 @@ class MessageConfig(_Model):
     than ``timeout_cycles`` cycles.
     """
 
-    cycle_time_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] | None = None
+    cycle_time_s: Annotated[float, Field(ge=INPUT_CYCLE_S[0], le=INPUT_CYCLE_S[1],
+                                         allow_inf_nan=False)] | None = None
+    """A vehicle's CAN messages repeat every 1 ms to 10 s."""
     timeout_cycles: Annotated[float, Field(ge=1, le=1000, allow_inf_nan=False)] = 10.0
     counter: CounterConfig | None = None
     checksum: ChecksumConfig | None = None
@@ -496,7 +568,10 @@ class OutputConfig(_Model):
     dbc: str | None = None
     message: CanName = "RoadFriction"
     data_id: Annotated[int, Field(ge=0, le=0xFFFF)] | None = None
-    cycle_time_s: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] | None = None
+    cycle_time_s: Annotated[float, Field(ge=OUTPUT_CYCLE_S[0], le=OUTPUT_CYCLE_S[1],
+                                         allow_inf_nan=False)] | None = None
+    """The frame goes out every 10 ms to 10 s (a faster one only loads the bus: the estimate
+    changes once per brake)."""
 
 
 class BusConfig(_Model):
@@ -531,7 +606,7 @@ class CanConfig(_Model):
     drive: DriveSignalsConfig | None = None
     messages: dict[CanName, MessageConfig] = {}
     output: OutputConfig = OutputConfig()
-    fault_hold_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 1.0
+    fault_hold_s: Annotated[float, Field(ge=0.01, le=60, allow_inf_nan=False)] = 1.0
     """How long a bus error (error-passive, bus-off) keeps the qualifier FAULTY."""
 
     @model_validator(mode="after")
@@ -568,7 +643,46 @@ class EstimatorConfig(_Model):
             )
         if self.calibration.mu_cal < self.maneuver.mu_cut:
             raise ValueError("calibration.mu_cal must be at least maneuver.mu_cut")
+        samples = self.maneuver.max_duration_s / self.sampling.period_s
+        if self.rls.min_points > samples:
+            raise ValueError(
+                f"rls.min_points {self.rls.min_points} is more than the {samples:,.0f} samples "
+                f"a maneuver of at most maneuver.max_duration_s {self.maneuver.max_duration_s:g}"
+                f" s holds at sampling.period_s {self.sampling.period_s:g} s: k is never read")
+        if self.normal_force.model == "pitch":
+            _check_body_modes(self.vehicle, self.normal_force)
         return self
+
+
+BODY_FREQUENCY_HZ = (0.3, 10.0)
+"""Heave and pitch natural frequencies a vehicle body on its springs can have, Hz (cars
+1-2 Hz, race cars up to 5)."""
+MAX_BODY_DAMPING_RATIO = 3.0
+"""Damping ratio of the body's heave beyond which the dampers are no car's (cars 0.2-0.7)."""
+
+
+def _check_body_modes(vehicle: VehicleConfig, model: NormalForceConfig) -> None:
+    """The pitch model's springs, dampers, mass and inertia must make a car body's motion:
+    its integration is sub-stepped by the fastest mode, so a body that would ring at kHz (an
+    inertia of 1e-300, say) makes every sample cost millions of steps."""
+    c, d = model.suspension_stiffness_n_per_m, model.suspension_damping_ns_per_m
+    m, j = vehicle.mass_kg, vehicle.pitch_inertia_kgm2
+    lf, lr = vehicle.cg_to_front_axle_m, vehicle.cg_to_rear_axle_m
+    heave = math.sqrt(4 * c / m) / (2 * math.pi)
+    pitch = math.sqrt(2 * c * (lf * lf + lr * lr) / j) / (2 * math.pi)
+    lo, hi = BODY_FREQUENCY_HZ
+    for name, f in (("heave", heave), ("pitch", pitch)):
+        if not lo <= f <= hi:
+            raise ValueError(
+                f"normal_force: the body's {name} frequency is {f:.3g} Hz with "
+                f"suspension_stiffness_n_per_m {c:g}, mass_kg {m:g} and pitch_inertia_kgm2 "
+                f"{j:g}; a vehicle body's is {lo:g}-{hi:g} Hz (cars 1-2 Hz)")
+    zeta = 4 * d / (2 * math.sqrt(4 * c * m))
+    if zeta > MAX_BODY_DAMPING_RATIO:
+        raise ValueError(
+            f"normal_force: suspension_damping_ns_per_m {d:g} gives a damping ratio of "
+            f"{zeta:.3g} with suspension_stiffness_n_per_m {c:g} and mass_kg {m:g}; a car's "
+            f"is 0.2-0.7 (at most {MAX_BODY_DAMPING_RATIO:g} here)")
 
 
 class Config(_Model):

@@ -11,14 +11,17 @@ import logging
 import os
 import reprlib
 import stat
+import types
+import typing
 from pathlib import Path
 from typing import Any
 
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from service.config import Config
 from service.errors import ConfigError
+from service.spelling import did_you_mean
 
 log = logging.getLogger(__name__)
 
@@ -40,13 +43,16 @@ def _node_lines(
     seen: set[int] | None = None,
     ancestors: set[int] | None = None,
     duplicates: list[tuple[KeyPath, int, int]] | None = None,
+    complex_keys: list[tuple[KeyPath, int, str]] | None = None,
 ) -> dict[KeyPath, int]:
     """Map each key path of a composed YAML document to its 1-based line number.
 
     A node reached again through an alias is not walked again: its own path gets the alias's
     line, the paths below it resolve to that line (:func:`_locate`). Walking every path would
     take exponential time and memory on a "billion laughs" file (9⁹ paths through 90 nodes).
-    Keys given twice in one mapping are appended to ``duplicates`` as (path, first line, line).
+    Keys given twice in one mapping are appended to ``duplicates`` as (path, first line, line);
+    keys that are a mapping or a sequence (``{[a, b]: 1}``, legal YAML, but no configuration
+    key) to ``complex_keys`` as (path of their mapping, line, kind), and not walked.
 
     Raises:
         _RecursiveAlias: an alias inside its own anchor.
@@ -64,20 +70,25 @@ def _node_lines(
     if isinstance(node, yaml.MappingNode):
         first: dict[Any, int] = {}
         for key_node, value_node in node.value:
-            k = key_node.value
             line = key_node.start_mark.line + 1
-            if isinstance(key_node, yaml.ScalarNode) and k != "<<":
+            if not isinstance(key_node, yaml.ScalarNode):
+                if complex_keys is not None:
+                    kind = "mapping" if isinstance(key_node, yaml.MappingNode) else "sequence"
+                    complex_keys.append((prefix, line, kind))
+                continue
+            k = key_node.value
+            if k != "<<":
                 if k in first and duplicates is not None:
                     duplicates.append(((*prefix, k), first[k], line))
                 first.setdefault(k, line)
             lines.setdefault((*prefix, k), line)
             for path, ln in _node_lines(value_node, (*prefix, k), seen, ancestors,
-                                        duplicates).items():
+                                        duplicates, complex_keys).items():
                 lines.setdefault(path, ln)
     elif isinstance(node, yaml.SequenceNode):
         for i, item in enumerate(node.value):
             for path, ln in _node_lines(item, (*prefix, i), seen, ancestors,
-                                        duplicates).items():
+                                        duplicates, complex_keys).items():
                 lines.setdefault(path, ln)
     ancestors.discard(key)
     return lines
@@ -103,15 +114,64 @@ def _format_input(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+def _model_at(loc: KeyPath) -> type[BaseModel] | None:
+    """The configuration model that the mapping at ``loc`` is validated as (``None``: not a
+    model, e.g. a list or a plain value)."""
+    hint: Any = Config
+    for part in loc:
+        hint = _as_model(hint)
+        if isinstance(hint, type) and issubclass(hint, BaseModel):
+            field = hint.model_fields.get(str(part))
+            if field is None:
+                return None
+            hint = field.annotation
+            continue
+        origin, args = typing.get_origin(hint), typing.get_args(hint)
+        if origin is dict and len(args) == 2:
+            hint = args[1]  # loc names the dict's key: its value's type follows
+        elif origin in (list, tuple) and args:
+            hint = args[0]
+        else:
+            return None
+    found = _as_model(hint)
+    return found if isinstance(found, type) and issubclass(found, BaseModel) else None
+
+
+def _as_model(hint: Any) -> Any:
+    """``hint`` without ``Annotated[...]`` and ``| None``: the model inside, if any."""
+    while typing.get_origin(hint) is typing.Annotated:
+        hint = typing.get_args(hint)[0]
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        models = [a for a in typing.get_args(hint)
+                  if isinstance(a, type) and issubclass(a, BaseModel)]
+        return models[0] if models else hint
+    return hint
+
+
+def _unknown_key(loc: KeyPath) -> str:
+    """The message for an unknown key: the closest known key of its section, if one is close
+    (as for DBC names), else a plea to check the spelling."""
+    model = _model_at(loc[:-1])
+    hint = did_you_mean(str(loc[-1]), model.model_fields) if model is not None else ""
+    return f"unknown key{hint}" if hint else "unknown key (check its spelling)"
+
+
 def parse_config(text: str, source: str = "<config>") -> Config:
     """Validate YAML text; raises :class:`ConfigError` with one line per problem."""
     duplicates: list[tuple[KeyPath, int, int]] = []
+    complex_keys: list[tuple[KeyPath, int, str]] = []
     try:  # one parse: the node graph (for line numbers) and the data built from it
         loader = yaml.SafeLoader(text)  # (its reader rejects control characters here)
         try:
             node = loader.get_single_node()
             # lines first: constructing the data flattens merge keys (<<) into the nodes
-            lines = _node_lines(node, duplicates=duplicates) if node is not None else {}
+            lines = (_node_lines(node, duplicates=duplicates, complex_keys=complex_keys)
+                     if node is not None else {})
+            if complex_keys:  # the constructor would fail on them (unhashable), unlocated
+                raise ConfigError(_limited([
+                    f"{source}:{line}: {'.'.join(map(str, path)) or '(top level)'}: a key "
+                    f"must be a name, not a {kind}" for path, line, kind in complex_keys
+                ], source))
             data = loader.construct_document(node) if node is not None else None
         finally:
             loader.dispose()
@@ -135,10 +195,10 @@ def parse_config(text: str, source: str = "<config>") -> Config:
         kind = type(data).__name__
         raise ConfigError([f"{source}:1: the top level must be a mapping, not {kind}"])
     if duplicates:  # YAML would keep the last one silently, like a typo falling back
-        raise ConfigError([
+        raise ConfigError(_limited([
             f"{source}:{line}: {'.'.join(map(str, path))}: given twice (first at line {first})"
             for path, first, line in duplicates
-        ])
+        ], source))
     try:
         return Config.model_validate(data)
     except ValidationError as exc:
@@ -150,14 +210,19 @@ def parse_config(text: str, source: str = "<config>") -> Config:
             where = f"{source}:{line}" if line is not None else source
             msg = err["msg"]
             if err["type"] == "extra_forbidden":
-                msg = "unknown key (check its spelling)"
+                msg = _unknown_key(loc)
             elif err["type"] not in ("missing",) and "input" in err:
                 msg = f"{msg} (got {_format_input(err['input'])})"
             problems.append(f"{where}: {field}: {msg}")
-        if len(problems) > MAX_PROBLEMS:
-            more = len(problems) - MAX_PROBLEMS
-            problems = [*problems[:MAX_PROBLEMS], f"{source}: ... and {more:,} more problems"]
-        raise ConfigError(problems) from None
+        raise ConfigError(_limited(problems, source)) from None
+
+
+def _limited(problems: list[str], source: str) -> list[str]:
+    """At most :data:`MAX_PROBLEMS` lines, then one line counting the rest."""
+    if len(problems) <= MAX_PROBLEMS:
+        return problems
+    more = len(problems) - MAX_PROBLEMS
+    return [*problems[:MAX_PROBLEMS], f"{source}: ... and {more:,} more problems"]
 
 
 def _warn_if_world_writable(path: Path, st: os.stat_result) -> None:
