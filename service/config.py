@@ -616,6 +616,43 @@ class CanConfig(_Model):
             raise ValueError(f"wheels: no mapping for {', '.join(missing)} (all four are needed)")
         return self
 
+    @model_validator(mode="after")
+    def _one_role_per_signal(self) -> CanConfig:
+        claimed: dict[tuple[str, str], str] = {}
+        clashes: list[str] = []
+        for field, message, signal in self._signal_roles():
+            first = claimed.setdefault((message, signal), field)
+            if first != field:
+                clashes.append(f"{field} and {first} both name {message}.{signal}")
+        if clashes:
+            raise ValueError("; ".join(clashes) + ": each role needs its own signal (four "
+                             "wheels on one signal are one wheel's speed four times)")
+        return self
+
+    def _signal_roles(self) -> list[tuple[str, str, str]]:
+        """Every (field, message, signal) the mapping reads."""
+        roles = [(f"can.wheels.{w}.signal", c.message, c.signal) for w, c in self.wheels.items()]
+        for name, speed in (("velocity", self.velocity), ("gnss_speed", self.gnss_speed)):
+            if speed is not None:
+                roles.append((f"can.{name}.signal", speed.message, speed.signal))
+                if speed.qualifier is not None:
+                    roles.append((f"can.{name}.qualifier.signal", speed.message,
+                                  speed.qualifier.signal))
+        if self.acceleration is not None:
+            roles.append(("can.acceleration.signal", self.acceleration.message,
+                          self.acceleration.signal))
+        for group, cfg, names in (("brake", self.brake, ("switch", "pressure", "abs_active")),
+                                  ("drive", self.drive, ("accel_pedal", "drive_torque"))):
+            if cfg is not None:
+                roles += [(f"can.{group}.{n}", cfg.message, getattr(cfg, n)) for n in names
+                          if getattr(cfg, n) is not None]
+        for name, mcfg in self.messages.items():
+            for part in ("counter", "checksum"):
+                sub = getattr(mcfg, part)
+                if sub is not None:
+                    roles.append((f"can.messages.{name}.{part}.signal", name, sub.signal))
+        return roles
+
 
 class EstimatorConfig(_Model):
     """Everything the pure estimator core needs."""

@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from service.can.mapping import InputMapping, OutputSpec, build_input_mapping, build_output_spec
+from service.can.mapping import InputMapping, OutputSpec, build_mappings
 from service.config import Config
 from service.core.estimator import FrictionEstimator
 from service.core.ofd import OFDDesign
@@ -128,8 +128,7 @@ def build_pipeline(
     Raises:
         ConfigError: the role mapping does not match the DBC files (one line per problem).
     """
-    mapping = build_input_mapping(config, config_path)
-    output = build_output_spec(config, config_path)
+    mapping, output = build_mappings(config, config_path)
     start = build_estimator(
         config, config_path, state_path=state_path, use_state=use_state,
         tap_cache_dir=tap_cache_dir, own_state=own_state,

@@ -3,22 +3,45 @@ the DBC files, checked once at start-up, compiled for the per-frame path.
 
 Every problem is collected as ``(field, message)`` — ``field`` is the config key path, e.g.
 ``can.wheels.fl.signal`` — so that one :class:`service.errors.ConfigError` lists all of them.
+A problem of the DBC's own content is located in the DBC: its field reads
+``PATH:LINE: can.wheels.fl.signal``.
+
+What the DBC says is checked before it is used, as the configuration's values are: every
+message the product reads or writes has a frame ID no other message of its DBC has, a length a
+CAN frame can have and, where given, a ``GenMsgCycleTime`` a car's message can have
+(:data:`service.config.INPUT_CYCLE_S`, :data:`service.config.OUTPUT_CYCLE_S`) and an
+``E2EDataID`` of 16 bits; every signal it reads or writes has a finite, non-zero factor and a
+finite offset and range (the output's a positive factor, a "not available" raw value inside
+its bits); a speed signal resolves 1 km/h or finer and reaches 72 km/h. Across the two DBCs
+(:func:`build_mappings`), the published frame's ID is no input's and no other message's of the
+vehicle DBC: two senders on one ID break both frames.
 """
 
 from __future__ import annotations
 
-import difflib
-from collections.abc import Iterable
+import logging
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from service.can.checksums import CHECKSUMS, ChecksumFunction
-from service.can.database import PROJECT_DBC, LoadedDatabase, load_dbc
+from service.can.database import (
+    CAN_LENGTHS,
+    PROJECT_DBC,
+    DbcSource,
+    LoadedDatabase,
+    cycle_time_ms,
+    e2e_data_id,
+    load_dbc,
+)
 from service.can.signals import SignalLayout, layout_of
 from service.can.units import SpeedUnit, normalise_unit, to_mps_factor
-from service.config import WHEELS, CanConfig, Config, MessageConfig
+from service.config import INPUT_CYCLE_S, OUTPUT_CYCLE_S, WHEELS, CanConfig, Config, MessageConfig
 from service.errors import ConfigError
+from service.spelling import did_you_mean
+
+log = logging.getLogger(__name__)
 
 Problem = tuple[str, str]
 
@@ -87,7 +110,7 @@ class InputMapping:
     wheel_messages: tuple[tuple[int, bool], ...]
     velocity_message: tuple[int, bool] | None
     brake_message: tuple[int, bool] | None
-    database: LoadedDatabase
+    database: DbcSource
     acceleration_message: tuple[int, bool] | None = None
     gnss_message: tuple[int, bool] | None = None
     drive_message: tuple[int, bool] | None = None
@@ -129,25 +152,114 @@ class OutputSpec:
     data_id: int
     signals: dict[str, OutputSignal]
     crc_byte: int
-    database: LoadedDatabase
+    database: DbcSource
 
 
-def _suggest(name: str, options: Iterable[str], hint: str = "") -> str:
-    """`` (did you mean X?)`` for the closest option; among close ones, one containing ``hint``
-    (the wheel being mapped) wins, so that a typo in the fl signal never suggests fr's."""
-    close = difflib.get_close_matches(name, list(options), n=4, cutoff=0.6)
-    if hint:
-        close = sorted(close, key=lambda c: hint.lower() not in c.lower())
-    return f" (did you mean {close[0]}?)" if close else ""
+MAX_SPEED_STEP_MPS = 1 / 3.6
+"""A speed signal coarser than 1 km/h per raw step cannot show a brake's slip (0.5-5 %)."""
+MIN_SPEED_RANGE_MPS = 72 / 3.6
+"""A speed signal must reach at least 72 km/h."""
+MAX_TIMEOUT_S = 60.0
+"""An input older than a minute is no car's present state, whatever its cycle."""
+OUTPUT_LENGTHS = range(1, 9)
+"""The published frame is a classic CAN frame."""
 
 
-def _message(db: LoadedDatabase, name: str, field: str, problems: list[Problem]) -> Any:
+def _message(db: LoadedDatabase, name: str, field: str, problems: list[Problem],
+             lengths: Any = CAN_LENGTHS) -> Any:
     try:
-        return db.db.get_message_by_name(name)
+        msg = db.db.get_message_by_name(name)
     except KeyError:
         names = [m.name for m in db.db.messages]
-        problems.append((field, f"no message {name!r} in {db.path}{_suggest(name, names)}"))
+        problems.append((field, f"no message {name!r} in {db.path}{did_you_mean(name, names)}"))
         return None
+    others = db.others_on_id(msg)
+    if others:  # the frames of one ID cannot be told apart; cantools keeps one silently
+        named = ", ".join(
+            f"{o.name} ({db.where(o)})" if o.name != name else f"again at {db.where(o, nth=1)}"
+            for o in others)
+        problems.append((f"{db.where(msg)}: {field}", f"{name} (0x{msg.frame_id:X}) is not "
+                         f"the only message of its frame ID or name: {named}; a frame of that "
+                         "ID cannot be told apart: remove or renumber one of them"))
+        return None
+    if int(msg.length) not in lengths:
+        problems.append((f"{db.where(msg)}: {field}", f"{name} is {msg.length} bytes long; a "
+                         f"{'classic CAN' if lengths is OUTPUT_LENGTHS else 'CAN or CAN FD'} "
+                         f"frame is {_lengths_text(lengths)} bytes"))
+        return None
+    return msg
+
+
+def _lengths_text(lengths: Any) -> str:
+    return "1-8" if lengths is OUTPUT_LENGTHS else "0-8, 12, 16, 20, 24, 32, 48 or 64"
+
+
+def _check_signals(db: LoadedDatabase, msg: Any, layouts: list[SignalLayout], field: str,
+                   problems: list[Problem], output: bool = False) -> None:
+    """Every mapped signal's scaling is a number the product can compute with: a factor of
+    0 makes every raw value the same speed (and the output's encoder divide by zero)."""
+    for lay in layouts:
+        where = f"{db.where(msg, lay.name)}: {field}"
+        bounds = [b for b in (lay.minimum, lay.maximum) if b is not None]
+        if not (math.isfinite(lay.scale) and math.isfinite(lay.offset)
+                and all(math.isfinite(b) for b in bounds)):
+            problems.append((where, f"signal {lay.name} has factor {lay.scale:g}, offset "
+                             f"{lay.offset:g}, range [{lay.minimum}|{lay.maximum}]: not finite"))
+        elif lay.scale == 0 or (output and lay.scale < 0):
+            problems.append((where, f"signal {lay.name} has factor {lay.scale:g}: every raw "
+                             "value must scale to its own value (a factor "
+                             f"{'> 0' if output else 'other than 0'})"))
+        elif lay.minimum is not None and lay.maximum is not None and lay.minimum > lay.maximum:
+            problems.append((where, f"signal {lay.name} has the range [{lay.minimum:g}|"
+                             f"{lay.maximum:g}]: its minimum is above its maximum"))
+
+
+def _check_speed_signal(db: LoadedDatabase, msg: Any, lay: SignalLayout, to_si: float,
+                        field: str, problems: list[Problem]) -> None:
+    """A speed signal must resolve a brake's slip and reach a car's speed."""
+    step = abs(lay.scale * to_si)
+    if not math.isfinite(step) or step == 0:
+        return  # reported by _check_signals
+    raws = (-lay.sign_bit, lay.sign_bit - 1) if lay.sign_bit else (0, lay.mask)
+    reach = max(abs(lay.physical(r) * to_si) for r in raws)
+    if lay.maximum is not None:
+        reach = min(reach, abs(lay.maximum * to_si))
+    where = f"{db.where(msg, lay.name)}: {field}"
+    if step > MAX_SPEED_STEP_MPS:
+        problems.append((where, f"signal {lay.name} steps by {step * 3.6:.3g} km/h per raw "
+                         "value; a speed coarser than 1 km/h cannot show a brake's slip"))
+    elif reach < MIN_SPEED_RANGE_MPS:
+        problems.append((where, f"signal {lay.name} reaches only {reach * 3.6:.3g} km/h; a "
+                         "car's speed signal reaches at least 72 km/h"))
+
+
+def _cycle_s(db: LoadedDatabase, msg: Any, field: str, bounds: tuple[float, float],
+             problems: list[Problem]) -> float | None:
+    """The DBC's ``GenMsgCycleTime`` in s if it is one a car's message can have (``None``:
+    not given, or reported as a problem)."""
+    ms = cycle_time_ms(msg)
+    if ms is None:
+        return None
+    lo, hi = bounds
+    if isinstance(ms, str) or not lo <= ms / 1000.0 <= hi:
+        shown = ms if isinstance(ms, str) else f"{ms:g}"
+        problems.append((f"{db.where(msg, attribute='GenMsgCycleTime')}: {field}",
+                         f"{msg.name} has GenMsgCycleTime {shown} ms; a car's message repeats "
+                         f"every {lo * 1000:g}-{hi * 1000:g} ms (set {field} to override the "
+                         "DBC)"))
+        return None
+    return ms / 1000.0
+
+
+def _data_id(db: LoadedDatabase, msg: Any, field: str, problems: list[Problem]) -> int | None:
+    """The DBC's ``E2EDataID`` if it is a 16-bit data ID (``None``: not given, or reported)."""
+    value = e2e_data_id(msg)
+    if isinstance(value, str):
+        problems.append((f"{db.where(msg, attribute='E2EDataID')}: {field}",
+                         f"{msg.name} has E2EDataID {value}; an E2E data ID is an integer "
+                         f"0-65535 (0x0000-0xFFFF); set {field} to override the DBC"))
+        return None
+    return value
 
 
 def _layout(
@@ -157,7 +269,7 @@ def _layout(
     if signal not in names:
         problems.append(
             (field, f"no signal {signal!r} in message {msg.name}"
-             f"{_suggest(signal, names, hint)}")
+             f"{did_you_mean(signal, names, hint)}")
         )
         return None
     try:
@@ -173,14 +285,6 @@ def _crc_byte(layout: SignalLayout) -> int | None:
         return None
     byte = layout.shift // 8
     return layout.length_bytes - 1 - byte if layout.big_endian else byte
-
-
-def _data_id_attribute(msg: Any) -> int | None:
-    try:
-        attr = msg.dbc.attributes.get("E2EDataID") if msg.dbc is not None else None
-    except AttributeError:
-        return None
-    return None if attr is None else int(attr.value)
 
 
 def _speed_factor(
@@ -250,12 +354,14 @@ def build_input_mapping(
                          f"({', '.join(refs)}) already gives the ground speed; remove one"))
     radii = config.estimator.vehicle.effective_radius_m
     roles: dict[str, dict[str, Any]] = {}
+    refused: set[str] = set()  # reported once, not once per role
 
     def role_entry(name: str, field: str) -> dict[str, Any] | None:
         if name in roles:
             return roles[name]
-        msg = _message(db, name, field, problems)
+        msg = None if name in refused else _message(db, name, field, problems)
         if msg is None:
+            refused.add(name)
             return None
         roles[name] = {"msg": msg, "wheels": [], "velocity": None, "qualifier": None,
                        "switch": None, "pressure": None, "abs": None, "accel": None,
@@ -272,6 +378,7 @@ def build_input_mapping(
         if layout is not None:
             factor = _speed_factor(layout, wcfg.unit, radii.as_tuple()[i], f"{base}.unit",
                                    problems)
+            _check_speed_signal(db, entry["msg"], layout, factor, f"{base}.signal", problems)
             entry["wheels"].append((i, ScaledSignal(layout, factor)))
 
     for role, vcfg in (("velocity", can_cfg.velocity), ("gnss", can_cfg.gnss_speed)):
@@ -290,13 +397,20 @@ def build_input_mapping(
             entry[role] = ScaledSignal(
                 layout, _speed_factor(layout, vcfg.unit, 1.0, f"{base}.unit", problems)
             )
+            _check_speed_signal(db, entry["msg"], layout, entry[role].to_si, f"{base}.signal",
+                                problems)
         if vcfg.qualifier is not None:
             if role == "gnss":
                 problems.append((f"{base}.qualifier", "not supported for the GNSS speed"))
                 continue
             q = _layout(entry["msg"], vcfg.qualifier.signal, f"{base}.qualifier.signal",
                         problems)
-            if q is not None:
+            beyond = [r for r in vcfg.qualifier.ok_raw if q is not None and r > q.mask]
+            if beyond:
+                problems.append((f"{base}.qualifier.ok_raw", f"{beyond} can never be raw values "
+                                 f"of {vcfg.qualifier.signal} (0-{q.mask if q else 0}): the "
+                                 "speed would never count as valid"))
+            elif q is not None:
                 entry["qualifier"] = (q, frozenset(vcfg.qualifier.ok_raw))
 
     if can_cfg.acceleration is not None:
@@ -331,7 +445,7 @@ def build_input_mapping(
                     entry[role] = _layout(entry["msg"], signal, field, problems)
 
     for name in can_cfg.messages:
-        if name not in roles:
+        if name not in roles and name not in refused:
             problems.append((f"can.messages.{name}", f"message {name!r} carries no mapped "
                              "signal (map a wheel, velocity, acceleration, brake or drive "
                              "signal in it, or remove it)"))
@@ -348,8 +462,8 @@ def build_input_mapping(
         mcfg = can_cfg.messages.get(name, MessageConfig())
         field = f"can.messages.{name}"
         cycle = mcfg.cycle_time_s
-        if cycle is None and msg.cycle_time:
-            cycle = float(msg.cycle_time) / 1000.0
+        if cycle is None:
+            cycle = _cycle_s(db, msg, f"{field}.cycle_time_s", INPUT_CYCLE_S, problems)
         if cycle is None and entry["wheels"]:
             cycle = config.estimator.sampling.period_s
         if cycle is None:
@@ -378,7 +492,8 @@ def build_input_mapping(
             lay = _layout(msg, ccfg.signal, f"{field}.checksum.signal", problems)
             if lay is not None:
                 byte = _crc_byte(lay)
-                data_id = ccfg.data_id if ccfg.data_id is not None else _data_id_attribute(msg)
+                data_id = (ccfg.data_id if ccfg.data_id is not None else
+                           _data_id(db, msg, f"{field}.checksum.data_id", problems))
                 if byte is None:
                     problems.append((f"{field}.checksum.signal",
                                      f"{lay.name} does not occupy exactly one byte"))
@@ -389,6 +504,8 @@ def build_input_mapping(
                     checksum = ChecksumSpec(lay, ccfg.algorithm, CHECKSUMS[ccfg.algorithm],
                                             byte, data_id or 0)
                     layouts.append(lay)
+        _check_signals(db, msg, layouts, field, problems)
+        _check_timing(config, name, entry, cycle, mcfg, field, problems)
         key = (int(msg.frame_id), bool(msg.is_extended_frame))
         mapped = MappedMessage(
             name=name,
@@ -431,7 +548,7 @@ def build_input_mapping(
             drive_key = key
     if problems:
         raise ConfigError([f"{field}: {text}" for field, text in problems])
-    return InputMapping(messages, tuple(wheel_keys), velocity_key, brake_key, db,
+    return InputMapping(messages, tuple(wheel_keys), velocity_key, brake_key, db.source,
                         accel_key, gnss_key, drive_key, ground)
 
 
@@ -465,6 +582,23 @@ def ground_speed_source(config: Config, mapping: InputMapping) -> str:
             f"withheld when its uncertainty is too large for the slip{note}")
 
 
+def _check_timing(config: Config, name: str, entry: dict[str, Any], cycle: float,
+                  mcfg: MessageConfig, field: str, problems: list[Problem]) -> None:
+    """A message's freshness must be a car's, and wheel speeds must come often enough that
+    consecutive samples do not restart the filters."""
+    timeout = cycle * mcfg.timeout_cycles
+    if timeout > MAX_TIMEOUT_S:
+        problems.append((f"{field}.timeout_cycles", f"{name} would count as fresh for "
+                         f"{timeout:g} s ({mcfg.timeout_cycles:g} cycles of {cycle:g} s); at "
+                         f"most {MAX_TIMEOUT_S:g} s"))
+    max_gap = config.estimator.sampling.max_gap_s
+    if entry["wheels"] and 1.5 * cycle > max_gap:
+        problems.append((f"{field}.cycle_time_s", f"{name} carries wheel speeds every "
+                         f"{cycle:g} s, but estimator.sampling.max_gap_s is {max_gap:g} s: "
+                         "every sample would restart the filters (max_gap_s must be at least "
+                         "1.5 cycles)"))
+
+
 OUTPUT_SIGNALS = (
     "RoadFrictionCrc", "RoadFrictionCounter", "FrictionQualifier", "FrictionClass", "SlipSlope",
     "ReferenceSlope", "FrictionDemand", "MuLowerBound", "EstimateAge", "CalibrationFill",
@@ -472,50 +606,156 @@ OUTPUT_SIGNALS = (
 """Signals the output message must define (their names, as in ``dbc/roadfriction.dbc``)."""
 
 
-def build_output_spec(config: Config, config_path: Path | None = None) -> OutputSpec:
-    """Resolve ``config.can.output`` against its DBC (default: the project DBC).
+RAW_OUTPUT_VALUES = {"RoadFrictionCounter": 14, "FrictionQualifier": 3, "FrictionClass": 4}
+"""The largest raw value the encoder writes into each signal set by raw value (the counter
+0-14, the qualifier and class enumerations): the signal must have room for it."""
+
+
+def build_output_spec(
+    config: Config, config_path: Path | None = None, db: LoadedDatabase | None = None
+) -> OutputSpec:
+    """Resolve ``config.can.output`` against its DBC (default: the project DBC; ``db``: that
+    DBC already loaded).
 
     Raises:
         ConfigError: one line per problem.
     """
     ocfg = config.can.output
-    path = PROJECT_DBC if ocfg.dbc is None else _resolve_dbc(config_path, ocfg.dbc)
-    db = load_dbc(path, "can.output.dbc")
+    if db is None:
+        db = load_dbc(output_dbc_path(config, config_path), "can.output.dbc")
     problems: list[Problem] = []
-    msg = _message(db, ocfg.message, "can.output.message", problems)
+    msg = _message(db, ocfg.message, "can.output.message", problems, OUTPUT_LENGTHS)
     if msg is None:
         raise ConfigError([f"{f}: {t}" for f, t in problems])
+    layouts = [lay for name in OUTPUT_SIGNALS
+               if (lay := _layout(msg, name, "can.output.message", problems)) is not None]
+    checked = len(problems)
+    _check_signals(db, msg, layouts, "can.output.message", problems, output=True)
+    if len(problems) > checked:  # the raw limits below divide by the factor
+        raise ConfigError([f"{f}: {t}" for f, t in problems])
     signals: dict[str, OutputSignal] = {}
-    for name in OUTPUT_SIGNALS:
-        lay = _layout(msg, name, "can.output.message", problems)
-        if lay is None:
-            continue
+    for lay in layouts:
+        name = lay.name
+        where = f"{db.where(msg, name)}: can.output.message"
         sig = msg.get_signal_by_name(name)
         lo = 0 if lay.minimum is None else round((lay.minimum - lay.offset) / lay.scale)
         hi = lay.mask if lay.maximum is None else int((lay.maximum - lay.offset) / lay.scale
                                                       + 1e-9)
+        lo, hi = max(lo, 0), min(hi, lay.mask)
+        if lo > hi or RAW_OUTPUT_VALUES.get(name, 0) > hi:
+            problems.append((where, f"signal {name} holds raw values {lo}-{hi}, which leaves "
+                             f"no room for the values it carries (0-"
+                             f"{RAW_OUTPUT_VALUES.get(name, 'its range')})"))
+            continue
         # "Not available": the VAL_ named SNA, else a GenSigStartValue outside the valid range.
         choices = sig.choices or {}
         sna = next((int(r) for r, n in choices.items() if str(n).upper() == "SNA"), None)
-        if sna is None and sig.raw_initial is not None and not lo <= sig.raw_initial <= hi:
-            sna = int(sig.raw_initial)
-        signals[name] = OutputSignal(lay, max(lo, 0), min(hi, lay.mask), sna)
+        initial = sig.raw_initial
+        if sna is None and isinstance(initial, int | float) and not lo <= initial <= hi:
+            sna = int(initial) if float(initial).is_integer() else -1
+        if sna is not None and not 0 <= sna <= lay.mask:
+            problems.append((where, f"signal {name}'s 'not available' raw value {sna} does "
+                             f"not fit its {lay.mask.bit_length()} bits (0-{lay.mask})"))
+            continue
+        signals[name] = OutputSignal(lay, lo, hi, sna)
     crc = signals.get("RoadFrictionCrc")
     crc_byte = _crc_byte(crc.layout) if crc is not None else None
     if crc is not None and crc_byte is None:
         problems.append(("can.output.message", "RoadFrictionCrc must occupy exactly one byte"))
-    data_id = ocfg.data_id if ocfg.data_id is not None else _data_id_attribute(msg)
-    if data_id is None:
+    data_id = (ocfg.data_id if ocfg.data_id is not None else
+               _data_id(db, msg, "can.output.data_id", problems))
+    if data_id is None and ocfg.data_id is None and e2e_data_id(msg) is None:
         problems.append(("can.output.data_id", f"no data_id given and the DBC has no "
                          f"E2EDataID attribute for {ocfg.message}"))
     cycle = ocfg.cycle_time_s
-    if cycle is None and msg.cycle_time:
-        cycle = float(msg.cycle_time) / 1000.0
     if cycle is None:
-        problems.append(("can.output.cycle_time_s", f"the DBC gives no GenMsgCycleTime for "
-                         f"{ocfg.message}; set can.output.cycle_time_s"))
+        cycle = _cycle_s(db, msg, "can.output.cycle_time_s", OUTPUT_CYCLE_S, problems)
+        if cycle is None and cycle_time_ms(msg) is None:
+            problems.append(("can.output.cycle_time_s", f"the DBC gives no GenMsgCycleTime "
+                             f"for {ocfg.message}; set can.output.cycle_time_s"))
     if problems:
         raise ConfigError([f"{f}: {t}" for f, t in problems])
     assert cycle is not None and data_id is not None and crc_byte is not None
     return OutputSpec(msg, str(msg.name), int(msg.frame_id), bool(msg.is_extended_frame),
-                      int(msg.length), cycle, data_id, signals, crc_byte, db)
+                      int(msg.length), cycle, data_id, signals, crc_byte, db.source)
+
+
+def input_dbc_path(config: Config, config_path: Path | None = None) -> Path:
+    """The vehicle DBC ``can.dbc`` names (default: the project DBC)."""
+    dbc = config.can.dbc
+    return PROJECT_DBC if dbc is None else _resolve_dbc(config_path, dbc)
+
+
+def output_dbc_path(config: Config, config_path: Path | None = None) -> Path:
+    """The DBC ``can.output.dbc`` names (default: the project DBC)."""
+    dbc = config.can.output.dbc
+    return PROJECT_DBC if dbc is None else _resolve_dbc(config_path, dbc)
+
+
+def build_mappings(config: Config, config_path: Path | None = None
+                   ) -> tuple[InputMapping, OutputSpec]:
+    """The input mapping and the output spec, checked against each other: the published
+    frame's ID must be no input's, and no other message's of the vehicle DBC (that ID has a
+    sender already). Every problem of both is reported at once.
+
+    One DBC is parsed at a time, and neither stays loaded: the result keeps only what it
+    compiled (and the output's cantools message). The same file for both is parsed once.
+
+    Raises:
+        ConfigError: one line per problem.
+    """
+    in_path, out_path = input_dbc_path(config, config_path), output_dbc_path(config, config_path)
+    problems: list[str] = []
+    output: OutputSpec | None = None
+    db: LoadedDatabase | None = None
+    try:
+        db = load_dbc(out_path, "can.output.dbc")
+        output = _interpreted(build_output_spec, config, config_path, db, "can.output.dbc")
+    except ConfigError as exc:
+        problems += exc.problems
+    if out_path != in_path:
+        db = None  # freed before the next parse
+        try:
+            db = load_dbc(in_path, "can.dbc")
+        except ConfigError as exc:
+            problems += exc.problems
+    mapping: InputMapping | None = None
+    if db is not None:
+        try:
+            mapping = _interpreted(build_input_mapping, config, config_path, db, "can.dbc")
+            if output is not None:
+                problems += _output_conflicts(output, mapping, db)
+        except ConfigError as exc:
+            problems += exc.problems
+    if problems:
+        raise ConfigError(problems)
+    assert mapping is not None and output is not None
+    return mapping, output
+
+
+def _interpreted(build: Any, config: Config, config_path: Path | None, db: LoadedDatabase,
+                 field: str) -> Any:
+    """``build(config, config_path, db)``; anything but a ConfigError it raises (a DBC
+    whose content no check here foresaw) is a configuration error naming the DBC, never a
+    traceback that ends the daemon or a reload."""
+    try:
+        return build(config, config_path, db)
+    except ConfigError:
+        raise
+    except Exception as exc:
+        log.debug("interpreting %s", db.path, exc_info=True)
+        raise ConfigError([f"{field}: {db.path}: cannot be used: {type(exc).__name__}: "
+                           f"{str(exc).splitlines()[0] if str(exc) else ''}"]) from None
+
+
+def _output_conflicts(output: OutputSpec, mapping: InputMapping, in_db: LoadedDatabase
+                      ) -> list[str]:
+    key = (output.frame_id, output.is_extended)
+    if key in mapping.messages:
+        inp = mapping.messages[key]
+        return [f"can.output.message: {output.name} (0x{output.frame_id:X}) has the frame ID "
+                f"of the input {inp.name}: the service would send the frames it reads"]
+    return [f"{in_db.where(other)}: can.output.message: {output.name} (0x{output.frame_id:X}) "
+            f"has the frame ID of {other.name} in the vehicle DBC: two senders on one ID "
+            "break both frames; give the output another ID"
+            for other in in_db.messages_on(*key) if other.name != output.name]

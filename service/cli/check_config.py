@@ -11,7 +11,7 @@ from typing import Any
 
 import yaml
 
-from service.can.mapping import build_input_mapping, build_output_spec, ground_speed_source
+from service.can.mapping import build_mappings, ground_speed_source
 from service.io.config_file import load_config
 
 
@@ -31,8 +31,7 @@ def add_subparser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Validate and print."""
     config = load_config(args.file)
-    mapping = build_input_mapping(config, args.file)
-    output = build_output_spec(config, args.file)
+    mapping, output = build_mappings(config, args.file)
     data = config.model_dump(mode="json")
     filters = mapping.can_filters()
     warnings = [w for w in (mapping.database.warning, output.database.warning) if w]

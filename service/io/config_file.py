@@ -211,7 +211,8 @@ def parse_config(text: str, source: str = "<config>") -> Config:
             msg = err["msg"]
             if err["type"] == "extra_forbidden":
                 msg = _unknown_key(loc)
-            elif err["type"] not in ("missing",) and "input" in err:
+            elif (err["type"] not in ("missing",) and "input" in err
+                  and not isinstance(err["input"], dict | list)):  # a section: its lines say
                 msg = f"{msg} (got {_format_input(err['input'])})"
             problems.append(f"{where}: {field}: {msg}")
         raise ConfigError(_limited(problems, source)) from None
