@@ -109,3 +109,26 @@ def test_recursive_alias_is_a_config_error() -> None:
     with pytest.raises(ConfigError) as info:
         parse_config("a: &x [*x]\n", "c.yaml")
     assert "recursive alias" in info.value.problems[0]
+
+
+def test_unknown_keys_suggest_the_closest_known_key(tmp_path: Path) -> None:
+    """As the DBC names do: a typo names the key it probably is, at every level (a section,
+    an optional section, a per-message entry), and a key like no other says so."""
+    cfg = tmp_path / "typos.yaml"
+    cfg.write_text(
+        "estimatr: {}\n"
+        "estimator:\n  vehicle: {mas_kg: 1500}\n  sampling: {periodd_s: 0.01}\n"
+        "can:\n  velocity: {message: VehicleSpeed, signal: VehicleSpeed, qualifer: {}}\n"
+        "  messages:\n    WheelSpeeds: {counter: {signal: C, modulos: 15}}\n"
+        "  zzzz: 1\n")
+    proc = check_config(cfg)
+    assert proc.returncode == 78
+    err = proc.stderr
+    for line in (":1: estimatr: unknown key (did you mean estimator?)",
+                 ":3: estimator.vehicle.mas_kg: unknown key (did you mean mass_kg?)",
+                 ":4: estimator.sampling.periodd_s: unknown key (did you mean period_s?)",
+                 ":6: can.velocity.qualifer: unknown key (did you mean qualifier?)",
+                 ":8: can.messages.WheelSpeeds.counter.modulos: unknown key (did you mean "
+                 "modulus?)",
+                 ":9: can.zzzz: unknown key (check its spelling)"):
+        assert f"{cfg}{line}" in err, (line, err)

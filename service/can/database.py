@@ -17,6 +17,7 @@ the file size is capped from the unit's ``MemoryMax`` (see :data:`MAX_DBC_BYTES`
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 from dataclasses import dataclass, field
@@ -31,14 +32,15 @@ from service.errors import ConfigError
 
 PROJECT_DBC = Path(__file__).resolve().parent.parent / "data" / "roadfriction.dbc"
 """The project's own DBC (inputs and the ``RoadFriction`` frame), shipped with the package."""
-MAX_DBC_BYTES = 2 << 20
-"""A larger file is refused unread. Measured (``benchmarks/bench_dbc.py --cost``): cantools
-needs at most 83 bytes of memory per byte of DBC (1-bit signals with short names; 52 for a
-typical whole-vehicle file) and 4.2 s per MiB here (2 s typical). At 2 MiB a DBC costs at
-most about 170 MiB and 8 s to parse, once, at start-up or off the loop on reload (the running
-pipeline keeps only the mapped messages, so only one DBC is parsed at a time): with the
-daemon's ~120 MiB that stays under 60 % of the unit's ``MemoryMax=512M``. Whole-vehicle DBCs
-are 0.1-1 MB."""
+MAX_DBC_BYTES = 1 << 20
+"""A larger file is refused unread. Measured (``benchmarks/bench_reload.py --cost``): cantools
+needs up to 83 bytes of memory per byte of DBC (1-bit signals with short names; 47-52 for
+whole-vehicle-like files) and 2-4 s per MiB here (2 shared cores; more under load). At 1 MiB —
+twice the complete SAE J1939 DBC (0.5 MB, 357 messages, 6,057 signals) — a DBC costs at most
+about 85 MiB and a few seconds, once: at start-up (before READY=1, within
+``TimeoutStartSec``), or on reload off the loop, which keeps publishing meanwhile. The running
+pipeline keeps only the mapped messages, so one DBC is parsed at a time and the daemon's peak
+stays far below the unit's ``MemoryMax=512M``. The old 64 MiB cap allowed 3.3 GB and 126 s."""
 
 CAN_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
 """Frame lengths a CAN (0-8) or CAN FD frame can have, bytes."""
@@ -117,6 +119,18 @@ class LoadedDatabase:
         found = re.compile(rf"^[ \t]*SG_[ \t]+{re.escape(signal)}\b", re.M).search(
             text, head.end())
         return _line_at(text, found.start() if found else head.start())
+
+
+class _NoOverwriteWarning(logging.Filter):
+    """cantools warns once per message that shares a frame ID with another ("Overwriting
+    message ... in the frame id to message dictionary"): a mapped one is refused with both
+    lines named (:mod:`service.can.mapping`), an unmapped one never reaches the service."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("Overwriting message")
+
+
+logging.getLogger("cantools.database.can.database").addFilter(_NoOverwriteWarning())
 
 
 def _line_at(text: str, offset: int) -> int:

@@ -753,8 +753,9 @@ def _output_conflicts(output: OutputSpec, mapping: InputMapping, in_db: LoadedDa
     key = (output.frame_id, output.is_extended)
     if key in mapping.messages:
         inp = mapping.messages[key]
-        return [f"can.output.message: {output.name} (0x{output.frame_id:X}) has the frame ID "
-                f"of the input {inp.name}: the service would send the frames it reads"]
+        where = in_db.where(in_db.db.get_message_by_name(inp.name))
+        return [f"{where}: can.output.message: {output.name} (0x{output.frame_id:X}) has the "
+                f"frame ID of the input {inp.name}: the service would send the frames it reads"]
     return [f"{in_db.where(other)}: can.output.message: {output.name} (0x{output.frame_id:X}) "
             f"has the frame ID of {other.name} in the vehicle DBC: two senders on one ID "
             "break both frames; give the output another ID"

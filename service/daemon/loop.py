@@ -5,8 +5,17 @@ with :class:`service.processor.FrameProcessor` (the code ``replay`` runs), send 
 produced, then send the cyclic frames that are due by the loop's clock. The loop itself feeds
 the watchdog, so a hang anywhere stops the pings and systemd restarts the service. Signals only
 set flags: SIGTERM ends the loop (state flushed, exit 0 within a second), SIGHUP reloads the
-configuration (an invalid one is logged and the running one kept). The only other thread is a
-short-lived writer of the calibration file, so that a save never delays a cyclic frame.
+configuration (an invalid one is logged and the running one kept). Two short-lived threads
+keep slow work off the loop: a writer of the calibration file, so that a save never delays a
+cyclic frame, and the reload's builder (below).
+
+Reload: SIGHUP starts a thread that reads the configuration and builds the new pipeline (the
+DBC parse is seconds for a large file: 12.7 s without a published frame when it ran on the
+loop) while the loop keeps receiving and publishing with the old one. When it is ready the
+loop swaps it in between two passes, carrying the calibration reached meanwhile over; when it
+fails — any configuration or DBC problem, or anything else it raises — the reload is refused
+with its reasons logged, and the old pipeline simply goes on. A SIGHUP during a build is
+served by one more build after it (the file may have changed again).
 
 Calibration state: the daemon owns its state file, so a corrupt one is set aside at start-up
 (``*.corrupt-N``) and the calibration starts from factory values. One it could not *read*
@@ -68,6 +77,35 @@ class LoopStats:
     state_save_error: str | None = None  # why the last save failed (errno name); None: saved
     reloads: int = 0
     reload_failures: int = 0
+    longest_reload_s: float = 0.0  # start of a build to its swap (or refusal)
+
+
+class _ReloadBuild:
+    """One configuration read and pipeline built on a thread of its own (see the module
+    docstring): ``result`` or ``error`` once ``done``."""
+
+    def __init__(self, build: Callable[[], tuple[Config, Pipeline]]) -> None:
+        self._build = build
+        self.result: tuple[Config, Pipeline] | None = None
+        self.error: BaseException | None = None
+        self.started = time.monotonic()
+        self._thread = threading.Thread(target=self._run, name="reload", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            self.result = self._build()
+        except Exception as exc:  # reported on the loop's thread: the reload is refused
+            self.error = exc
+
+    @property
+    def done(self) -> bool:
+        """The build has finished (with a result or an error)."""
+        return not self._thread.is_alive()
+
+    def wait(self, timeout: float | None = None) -> None:
+        """Block until done (tests, and nothing on the loop)."""
+        self._thread.join(timeout)
 
 
 class Daemon:
@@ -108,11 +146,13 @@ class Daemon:
         self.notifier = notifier or Notifier()
         self._bus_factory = bus_factory
         self.config = config if config is not None else load_config(config_path)
-        self.pipeline = self._build(self.config, restore_from=None)
+        self.pipeline = self._build(self.config)
         self.bus = self._make_bus(self.config, self.pipeline)
         self.stats = LoopStats()
         self._stop = False
         self._reload = False
+        self._building: _ReloadBuild | None = None
+        self._reload_again = False
         self._state_dirty = False
         self._warned: set[str] = set()
         self._last_save = -1e18
@@ -132,16 +172,20 @@ class Daemon:
 
     # -- construction ------------------------------------------------------------------------
 
-    def _build(self, config: Config, restore_from: dict[str, Any] | None) -> Pipeline:
-        pipe = build_pipeline(
-            config, self.config_path, state_path=self.state_path_override,
-            use_state=restore_from is None, own_state=True,
-        )
-        if restore_from is not None:  # a reload keeps the calibration reached so far
-            for warning in pipe.processor.estimator.restore_calibration(restore_from):
-                log.warning("%s", warning)
+    def _build(self, config: Config) -> Pipeline:
+        """Start-up's pipeline, with the calibration from the state file."""
+        pipe = build_pipeline(config, self.config_path, state_path=self.state_path_override,
+                              own_state=True)
         pipe.processor.estimator.on_vehicle = self._on_vehicle
         return pipe
+
+    def _build_for_reload(self) -> tuple[Config, Pipeline]:
+        """On the reload thread: everything that may be slow (reading, parsing, taps), nothing
+        the loop uses (the calibration is carried over at the swap)."""
+        config = load_config(self.config_path)
+        pipe = build_pipeline(config, self.config_path, state_path=self.state_path_override,
+                              use_state=False, own_state=True)
+        return config, pipe
 
     def _make_bus(self, config: Config, pipe: Pipeline) -> BusManager:
         return BusManager(
@@ -204,7 +248,9 @@ class Daemon:
                 self._once()
                 if self._reload:
                     self._reload = False
-                    self._do_reload()
+                    self._start_reload()
+                if self._building is not None and self._building.done:
+                    self._finish_reload()
                 if max_seconds is not None and time.monotonic() - start > max_seconds:
                     break
         finally:
@@ -355,23 +401,36 @@ class Daemon:
                 self.stats.state_save_error = None
                 self._last_status = -1e18
 
-    def _do_reload(self) -> None:
+    def _start_reload(self) -> None:
+        """SIGHUP: start building the new pipeline off the loop (one build at a time)."""
+        if self._building is not None:
+            self._reload_again = True
+            return
         self.notifier.reloading()
-        try:
-            config = load_config(self.config_path)
-            payload = self.pipeline.processor.estimator.calibration_payload()
-            pipe = self._build(config, restore_from=payload)
-        except ConfigError as exc:
+        self._building = _ReloadBuild(self._build_for_reload)
+
+    def _finish_reload(self) -> None:
+        """The build has finished: swap the new pipeline in, or refuse the reload."""
+        build, self._building = self._building, None
+        assert build is not None
+        self.stats.longest_reload_s = max(self.stats.longest_reload_s,
+                                          time.monotonic() - build.started)
+        if build.result is None:
             self.stats.reload_failures += 1
-            for line in exc.problems:
-                log.error("reload refused, keeping the running configuration: %s", line)
-            self.notifier.ready(self._status_text())
-            return
-        except RoadFrictionError as exc:
-            self.stats.reload_failures += 1
-            log.error("reload refused, keeping the running configuration: %s", exc)
-            self.notifier.ready(self._status_text())
-            return
+            _log_refusal(build.error)
+        else:
+            self._swap(*build.result)
+        self.notifier.ready(self._status_text())
+        if self._reload_again:
+            self._reload_again = False
+            self._start_reload()
+
+    def _swap(self, config: Config, pipe: Pipeline) -> None:
+        """Put a built pipeline in place of the running one, between two passes."""
+        payload = self.pipeline.processor.estimator.calibration_payload()
+        for warning in pipe.processor.estimator.restore_calibration(payload):
+            log.warning("%s", warning)  # the calibration reached so far goes on
+        pipe.processor.estimator.on_vehicle = self._on_vehicle
         bus_changed = config.can.bus != self.config.can.bus or (
             pipe.mapping.can_filters() != self.pipeline.mapping.can_filters())
         self.config, self.pipeline = config, pipe
@@ -382,7 +441,6 @@ class Daemon:
         self.stats.reloads += 1
         _freeze_long_lived_objects()
         log.info("configuration reloaded from %s", self.config_path)
-        self.notifier.ready(self._status_text())
 
     def _status_text(self) -> str:
         proc = self.pipeline.processor
@@ -403,6 +461,20 @@ class Daemon:
             + (f"; state NOT SAVED ({self.stats.state_save_error})"
                if self.stats.state_save_error is not None else "")
         )
+
+
+def _log_refusal(error: BaseException | None) -> None:
+    """One error line per reason a reload was refused; a defect (not a RoadFrictionError)
+    with its traceback, since no check foresaw it."""
+    prefix = "reload refused, keeping the running configuration"
+    if isinstance(error, ConfigError):
+        for line in error.problems:
+            log.error("%s: %s", prefix, line)
+    elif isinstance(error, RoadFrictionError):
+        log.error("%s: %s", prefix, error)
+    else:
+        log.error("%s: internal error while building it (%s: %s)", prefix,
+                  type(error).__name__, error, exc_info=error)
 
 
 _HELD = (LoadStatus.UNREADABLE, LoadStatus.NOT_REGULAR)
