@@ -1,7 +1,9 @@
 """Large DBC files: what parsing one costs, and what a reload with one does to publishing.
 
-    python benchmarks/bench_reload.py --cost            # memory and time per DBC byte
-    python benchmarks/bench_reload.py --gap [--messages 4000]
+    PYTHONPATH=$PWD python benchmarks/bench_reload.py --cost [--size MiB] [--dbc FILE ...]
+    PYTHONPATH=$PWD python benchmarks/bench_reload.py --gap [--messages N]
+
+(``PYTHONPATH`` names the code measured: the daemon runs the ``service`` this imports.)
 
 ``--cost`` parses generated DBCs of several shapes in fresh interpreters (whole-vehicle-like
 messages of 8 byte-signals; 64 one-bit signals with short names, the densest objects per byte;
@@ -88,17 +90,21 @@ print(len(raw), (after - before) * 1024, took, cpu)
 seconds."""
 
 
-def cost(shapes: list[str], size: int) -> None:
-    """Print peak RSS and parse time per DBC byte for each shape (fresh interpreters)."""
+def cost(shapes: list[str], size: int, files: list[Path]) -> None:
+    """Print peak RSS and parse time per DBC byte for each shape and file (fresh
+    interpreters)."""
     with tempfile.TemporaryDirectory() as tmp:
+        paths = []
         for shape in shapes:
             path = Path(tmp) / f"{shape}.dbc"
             path.write_text(generate_dbc(messages_for_bytes(size, shape), shape),
                             encoding="cp1252")
-            out = subprocess.run([PY, "-c", COST_SCRIPT, str(path)], cwd=REPO, check=True,
+            paths.append(path)
+        for path in [*paths, *files]:
+            out = subprocess.run([PY, "-c", COST_SCRIPT, str(path)], check=True,
                                  capture_output=True, text=True).stdout.split()
             n, rss, took, cpu = int(out[0]), int(out[1]), float(out[2]), float(out[3])
-            print(f"{shape:8s} {n / 2**20:5.2f} MiB: peak RSS +{rss / 2**20:6.1f} MiB "
+            print(f"{path.name:24s} {n / 2**20:5.2f} MiB: peak RSS +{rss / 2**20:6.1f} MiB "
                   f"({rss / n:5.1f} B per DBC byte), {took:5.2f} s wall, {cpu:5.2f} s CPU "
                   f"({cpu / (n / 2**20):4.2f} CPU s per MiB)", flush=True)
 
@@ -222,14 +228,15 @@ def main() -> None:
     parser.add_argument("--cost", action="store_true")
     parser.add_argument("--gap", action="store_true")
     parser.add_argument("--size", type=float, default=1.0, help="--cost: MiB per file")
+    parser.add_argument("--dbc", type=Path, nargs="*", default=[],
+                        help="--cost: real DBC files to measure too")
     parser.add_argument("--messages", type=int, default=None,
                         help="--gap: filler messages (default: a DBC at the size cap)")
     args = parser.parse_args()
-    sys.path.insert(0, str(REPO))
     from service.can.database import MAX_DBC_BYTES
 
     if args.cost:
-        cost(["vehicle", "bits", "values"], int(args.size * 2**20))
+        cost(["vehicle", "bits", "values"], int(args.size * 2**20), args.dbc)
     if args.gap:
         n = args.messages if args.messages is not None else messages_for_bytes(
             MAX_DBC_BYTES - 4096)

@@ -93,10 +93,17 @@ class _ReloadBuild:
         self._thread.start()
 
     def _run(self) -> None:
+        # No cyclic collection while building: parsing a large DBC allocates millions of
+        # objects, and each full collection it triggered held the interpreter for up to
+        # 0.3 s (measured on 1 MiB under load) — on whichever thread, so the loop's too. The
+        # parse leaves no cyclic garbage; what the build leaves is collected at the swap.
+        gc.disable()
         try:
             self.result = self._build()
         except Exception as exc:  # reported on the loop's thread: the reload is refused
             self.error = exc
+        finally:
+            gc.enable()
 
     @property
     def done(self) -> bool:
@@ -439,6 +446,8 @@ class Daemon:
             self.bus = self._make_bus(config, pipe)
             self.bus.open()
         self.stats.reloads += 1
+        gc.collect()  # the build's and the old pipeline's cycles, before a freeze would keep
+        # them for ever (~10 ms: only what was made since the last freeze is scanned)
         _freeze_long_lived_objects()
         log.info("configuration reloaded from %s", self.config_path)
 
