@@ -332,7 +332,7 @@ class TractionConfig(_Model):
     min_mu_span: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.06
     """The fitted points' µ must span this much (the traction range is narrow)."""
     max_slip: Annotated[float, Field(gt=0.01, lt=1, allow_inf_nan=False)] = 0.15
-    max_slip_rate_per_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 2.0
+    max_slip_rate_per_s: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)] = 2.0
     reduced_ratio: Fraction = 0.85
     """k/k*_traction at or below this is REDUCED."""
     high_ratio: Annotated[float, Field(gt=0, lt=2, allow_inf_nan=False)] | None = None
