@@ -547,7 +547,8 @@ def test_empty_reference_wheels_without_velocity_signal() -> None:
     config = parse_config("estimator:\n  velocity:\n    reference_wheels: []\n")
     with pytest.raises(ConfigError) as info:
         build_input_mapping(config, REPO / "config.yaml")
-    assert any(p.startswith("can.velocity: required") for p in info.value.problems)
+    assert any(p.startswith("can.acceleration: braking verdicts need a ground speed")
+               and "map `acceleration`" in p for p in info.value.problems)
 
 
 def test_velocity_signal_and_reference_wheels_together_are_refused() -> None:
