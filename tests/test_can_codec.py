@@ -708,8 +708,10 @@ def test_can_filters_toyota() -> None:
     path = REPO / "examples" / "toyota_rav4.yaml"
     mapping = build_input_mapping(load_config(path), path)
     assert mapping.can_filters() == [
+        {"can_id": 0x24, "can_mask": 0x7FF, "extended": False},  # KINEMATICS (accelerometer)
         {"can_id": 0xAA, "can_mask": 0x7FF, "extended": False},
         {"can_id": 0xB4, "can_mask": 0x7FF, "extended": False},
+        {"can_id": 0x2C1, "can_mask": 0x7FF, "extended": False},  # GAS_PEDAL
     ]
     assert not mapping.database.strict and mapping.database.warning
 

@@ -209,7 +209,7 @@ NOT_OUTPUTS = {
     "help", "version", "verbose", "command", "scenario", "maneuvers", "seed", "speed",
     "config", "logs", "realtime", "state", "channel", "no_filter", "truth", "json",
     "no_progress", "file", "reset_state", "duration", "samples", "factory", "length", "d2",
-    "sigma2", "delay", "from_log", "d2_window", "d2_quantile", "tire",
+    "sigma2", "delay", "from_log", "d2_window", "d2_quantile", "tire", "every",
 }
 """Every other option of every command (inputs and settings; ``simulate --truth`` is an output,
 ``replay --truth`` an input)."""

@@ -39,6 +39,7 @@ import can
 
 from service.can.encoder import FrameContent
 from service.can.error_frames import decode_error_frame
+from service.cli.config_option import add_config_option, config_path, missing_default
 from service.cli.monitor_view import MonitorView, message_label, reason_text
 from service.config import Config
 from service.core.estimator import VehicleRecord
@@ -66,8 +67,8 @@ def add_subparser(sub: Any) -> None:
         "would publish (never sends)",
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
-    p.add_argument("--config", "-c", type=Path, default=Path("/etc/roadfriction/config.yaml"),
-                   metavar="CFG")
+    add_config_option(p, "the configuration to watch the bus with, as the daemon's",
+                      Path("/etc/roadfriction/config.yaml"))
     p.add_argument("--state", type=Path, metavar="FILE",
                    help="start from this calibration (only read; default: factory k*)")
     p.add_argument("--every", type=float, default=1.0, metavar="S",
@@ -80,7 +81,10 @@ def run(args: argparse.Namespace) -> int:
     """Monitor until Ctrl-C (or the hidden ``--duration``)."""
     if not (math.isfinite(args.every) and args.every >= MIN_INPUTS_EVERY_S):
         raise UsageError(f"--every must be at least {MIN_INPUTS_EVERY_S} s, not {args.every:g}")
-    monitor = Monitor(args.config, state_path=args.state, inputs_every_s=args.every)
+    path, given = config_path(args)
+    if not given and not path.exists():
+        raise missing_default(path)
+    monitor = Monitor(path, state_path=args.state, inputs_every_s=args.every)
     try:
         monitor.open()
         monitor.run(max_seconds=args.duration)
