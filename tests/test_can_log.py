@@ -483,7 +483,7 @@ def test_missing_file(tmp_path: Path) -> None:
     path = tmp_path / "nowhere.log"
     with pytest.raises(InputDataError) as info:
         read_log(path)  # raised at the call, before iterating
-    assert str(info.value) == f"{path}: cannot open (No such file or directory)"
+    assert str(info.value) == f"{path}: no such file"
 
 
 def test_mf4_without_asammdf(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -84,7 +84,7 @@ def test_each_bad_value_names_its_field(text: str, expected: str) -> None:
 def test_unreadable_and_missing_files_are_one_line(tmp_path: Path) -> None:
     for path, expected in [
         (tmp_path / "absent.yaml", "no such file"),
-        (tmp_path, "cannot read"),
+        (tmp_path, "is a directory, not a regular file"),
     ]:
         proc = check_config(path)
         assert proc.returncode == 78

@@ -313,9 +313,9 @@ def test_directory_and_missing_file(tmp_path: Path, capsys: pytest.CaptureFixtur
     folder = tmp_path / "logs.log"
     folder.mkdir()
     rc, err, _ = _replay(capsys, folder)
-    assert rc == 65 and "cannot open (Is a directory)" in _one_line_naming(err, folder)
+    assert rc == 65 and "is a directory, not a regular file" in _one_line_naming(err, folder)
     rc, err, _ = _replay(capsys, tmp_path / "absent.log")
-    assert rc == 65 and "No such file" in _one_line_naming(err, tmp_path / "absent.log")
+    assert rc == 65 and "no such file" in _one_line_naming(err, tmp_path / "absent.log")
 
 
 def test_a_fifo_is_streamed(tmp_path: Path, capsys: pytest.CaptureFixture[str],
@@ -584,15 +584,31 @@ def test_billion_laughs_is_bounded_in_a_subprocess(tmp_path: Path, baseline_rss:
 @pytest.mark.parametrize("path", ["/dev/zero", "/dev/urandom"])
 def test_endless_config_and_dbc(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                 path: str) -> None:
-    """A config or a DBC named /dev/zero is refused after a bounded read."""
+    """A config or a DBC named /dev/zero is refused unread (it was read until memory ran
+    out, then after a bounded read); a regular file over the cap is refused by its size."""
     if not Path(path).exists():
         pytest.skip(f"no {path}")
     rc, err, _ = _cli(capsys, "check-config", path)
-    assert rc == 78 and "too large" in _one_line_naming(err, path)
+    assert rc == 78 and "is a character device, not a regular file" in _one_line_naming(
+        err, path)
     cfg = tmp_path / "c.yaml"
     cfg.write_text(f"can:\n  dbc: {path}\n")
     rc, err, _ = _cli(capsys, "check-config", cfg)
-    assert rc == 78 and "too large for a DBC file" in _one_line_naming(err, path)
+    line = _one_line_naming(err, path)
+    assert rc == 78 and "can.dbc: cannot read DBC" in line and "character device" in line
+    big = tmp_path / "big.yaml"
+    with big.open("wb") as f:
+        f.truncate(2 << 20)
+    rc, err, _ = _cli(capsys, "check-config", big)
+    assert rc == 78 and "too large for a configuration file (over 1 MiB)" in _one_line_naming(
+        err, big)
+    big_dbc = tmp_path / "big.dbc"
+    with big_dbc.open("wb") as f:
+        f.truncate(65 << 20)
+    cfg.write_text(f"can:\n  dbc: {big_dbc}\n")
+    rc, err, _ = _cli(capsys, "check-config", cfg)
+    assert rc == 78 and "too large for a DBC file (over 64 MiB)" in _one_line_naming(
+        err, big_dbc)
 
 
 def test_utf8_dbc_with_bytes_windows_1252_lacks(tmp_path: Path,
@@ -625,7 +641,7 @@ def test_missing_config_and_directory_exit_78_everywhere(tmp_path: Path,
     """Consistent: a missing or unreadable config is a configuration error (78) for every
     command, not a usage error (2); a missing *log* is bad input (65)."""
     for path, expected in [(tmp_path / "absent.yaml", "no such file"),
-                           (tmp_path, "cannot read: Is a directory")]:
+                           (tmp_path, "is a directory, not a regular file")]:
         for args in (["check-config", path], ["replay", DRIVE, "--config", path,
                                               "--no-progress"],
                      ["estimate", REPO / "examples" / "two_surfaces.csv", "--config", path]):

@@ -21,6 +21,8 @@ import pytest
 
 from service.core.calibration import CalibrationBuffer
 from service.errors import StateError
+from service.io import state_file
+from service.io.input_file import InputFileError
 from service.io.state_file import LoadResult, LoadStatus, load_state, write_state
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -304,9 +306,9 @@ def test_permission_denied_warns_without_quarantine(
     path = tmp_path / "state.json"
     write_state(path, PAYLOAD)
     # tests run as root, where chmod 000 does not stop reads: simulate the error instead
-    monkeypatch.setattr(
-        Path, "read_bytes", _failing(PermissionError(errno.EACCES, os.strerror(errno.EACCES)))
-    )
+    denied = PermissionError(errno.EACCES, os.strerror(errno.EACCES))
+    monkeypatch.setattr(state_file, "read_input",
+                        _failing(InputFileError.from_os_error(path, denied)))
     result = load_state(path)
     monkeypatch.undo()
     assert result.payload is None

@@ -142,7 +142,7 @@ def test_symlinked_cache_file_is_refused(tmp_path: Path,
     elsewhere = tmp_path / "elsewhere.json"
     path.rename(elsewhere)
     path.symlink_to(elsewhere)
-    _refused(cache, caplog, "Too many levels of symbolic links")
+    _refused(cache, caplog, "is a symbolic link, not a regular file")
 
 
 def test_changed_taps_are_refused(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:

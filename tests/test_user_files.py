@@ -31,7 +31,9 @@ from service.config import BusConfig, Config
 from service.daemon.loop import Daemon
 from service.daemon.notify import Notifier
 from service.errors import ConfigError, OutputError
+from service.io import state_file
 from service.io.config_file import load_config
+from service.io.input_file import InputFileError
 from service.io.paths import OutputKind, PathGuard
 from service.io.state_file import LoadStatus, StateRefused, load_state, write_state
 
@@ -403,16 +405,16 @@ def _unreadable(monkeypatch: pytest.MonkeyPatch, path: Path, code: int,
                 times: int | None = None) -> list[int]:
     """Reading ``path`` fails with ``code`` (root reads through chmod 000, so the error is
     injected where the state module reads); ``times`` failures, then reads work again."""
-    real = Path.read_bytes
+    real = state_file.read_input
     calls = [0]
 
-    def read_bytes(self: Path) -> bytes:
-        if self == path and (times is None or calls[0] < times):
+    def read_input(name: Path | str, *args: Any, **kwargs: Any) -> bytes:
+        if Path(name) == path and (times is None or calls[0] < times):
             calls[0] += 1
-            raise OSError(code, os.strerror(code), str(self))
-        return real(self)
+            raise InputFileError.from_os_error(name, OSError(code, os.strerror(code), str(name)))
+        return real(name, *args, **kwargs)
 
-    monkeypatch.setattr(Path, "read_bytes", read_bytes)
+    monkeypatch.setattr(state_file, "read_input", read_input)
     return calls
 
 

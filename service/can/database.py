@@ -14,6 +14,7 @@ import cantools
 import cantools.database
 
 from service.errors import ConfigError
+from service.io.input_file import InputFileError, read_input
 
 PROJECT_DBC = Path(__file__).resolve().parent.parent / "data" / "roadfriction.dbc"
 """The project's own DBC (inputs and the ``RoadFriction`` frame), shipped with the package."""
@@ -43,14 +44,10 @@ def load_dbc(path: Path, field: str = "can.dbc") -> LoadedDatabase:
         ConfigError: the file cannot be read or is not a DBC even leniently (one line naming
             ``field`` and the file).
     """
-    try:
-        with path.open("rb") as fh:
-            raw = fh.read(MAX_DBC_BYTES + 1)  # bounded: a DBC named /dev/zero, say
-    except OSError as exc:
-        raise ConfigError([f"{field}: cannot read DBC {path}: {exc.strerror or exc}"]) from None
-    if len(raw) > MAX_DBC_BYTES:
-        raise ConfigError([f"{field}: {path} is too large for a DBC file (over "
-                           f"{MAX_DBC_BYTES // 1024**2} MiB)"])
+    try:  # a regular file only (a FIFO would block, /dev/zero never end), at most 64 MiB
+        raw = read_input(path, MAX_DBC_BYTES, "a DBC file")
+    except InputFileError as exc:
+        raise ConfigError([f"{field}: cannot read DBC {exc}"]) from None
     try:
         text = raw.decode("cp1252")  # DBC files are Windows-1252 by convention ...
     except UnicodeDecodeError as exc:

@@ -23,7 +23,7 @@ from service.core.fusion import VehicleEstimate
 from service.errors import InputDataError
 from service.io.config_file import load_config
 from service.io.paths import OutputKind, PathGuard
-from service.io.sample_csv import BadLine, open_samples, read_samples
+from service.io.sample_csv import BadLines, open_samples, read_samples
 from service.io.state_file import check_replaceable, write_state
 from service.startup import build_estimator
 
@@ -97,42 +97,42 @@ def run(args: argparse.Namespace) -> int:
         guard.output(start.state_path, "--save-state", OutputKind.REPLACE, may_be="--state")
         check_replaceable(start.state_path)  # with --factory it was not read
     est = start.estimator
-    bad: list[BadLine] = []
+    bad = BadLines()
     n = 0
     with open_samples(args.samples) as fh:
-        try:
-            needs_velocity = not config.estimator.velocity.reference_wheels
-            for row in read_samples(fh, str(args.samples), bad):
-                if needs_velocity and row.velocity_mps is None:
-                    raise InputDataError(
-                        f"{args.samples}: no velocity_mps column, and the configuration names "
-                        "no velocity reference wheels (estimator.velocity.reference_wheels)"
+        needs_velocity = not config.estimator.velocity.reference_wheels
+        for row in read_samples(fh, str(args.samples), bad):
+            if needs_velocity and row.velocity_mps is None:
+                raise InputDataError(
+                    f"{args.samples}: no velocity_mps column, and the configuration names "
+                    "no velocity reference wheels (estimator.velocity.reference_wheels)"
+                )
+            n += 1
+            events = est.update(row.t_s, row.wheels, row.velocity_mps)
+            for e in events or ():
+                if args.json:
+                    print(json.dumps({"event": "maneuver", **_estimate_dict(e)}))
+                else:
+                    print(
+                        f"t={e.t_start:9.3f}-{e.t_end:9.3f}s "
+                        f"wheels={','.join(w.upper() for w in e.wheels) or '-'} "
+                        f"{e.friction_class.name:<8} k={_fmt(e.k)} k*={e.k_star:.2f} "
+                        f"ratio={_fmt(e.ratio, '.3f')} demand={e.demand:.3f} ({e.basis})"
+                        + ("" if e.plausible else f" implausible: {e.problem}")
                     )
-                n += 1
-                events = est.update(row.t_s, row.wheels, row.velocity_mps)
-                for e in events or ():
-                    if args.json:
-                        print(json.dumps({"event": "maneuver", **_estimate_dict(e)}))
-                    else:
-                        print(
-                            f"t={e.t_start:9.3f}-{e.t_end:9.3f}s "
-                            f"wheels={','.join(w.upper() for w in e.wheels) or '-'} "
-                            f"{e.friction_class.name:<8} k={_fmt(e.k)} k*={e.k_star:.2f} "
-                            f"ratio={_fmt(e.ratio, '.3f')} demand={e.demand:.3f} ({e.basis})"
-                            + ("" if e.plausible else f" implausible: {e.problem}")
-                        )
-        except UnicodeDecodeError as exc:
-            raise InputDataError(f"{args.samples}: not UTF-8 text ({exc.reason})") from None
-    for b in bad:
+    for b in bad.kept:
         print(f"roadfriction: {args.samples}:{b.line}: skipped: {b.reason}", file=sys.stderr)
+    if bad.count > len(bad.kept):
+        print(f"roadfriction: … {bad.count - len(bad.kept):,} more skipped lines",
+              file=sys.stderr)
     verdict = est.verdict()
     if args.json:
-        print(json.dumps({"event": "verdict", "samples": n, "skipped": len(bad),
+        print(json.dumps({"event": "verdict", "samples": n, "skipped": bad.count,
                           **_verdict_dict(verdict)}))
     else:
         print(
             f"verdict: {verdict.friction_class.name} k*={verdict.k_star:.2f} "
-            f"({verdict.k_star_source}) samples={n} skipped={len(bad)} "
+            f"({verdict.k_star_source}) samples={n} skipped={bad.count} "
             f"filter restarts={sum(est.resets.values())}"
         )
     if args.save_state:

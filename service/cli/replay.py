@@ -50,6 +50,7 @@ from service.errors import EX_USAGE, InputDataError, OutputError, UsageError
 from service.io.can_log import NO_CHANNEL, channel_name, open_log_writer
 from service.io.config_file import load_config
 from service.io.events_jsonl import EventsWriter
+from service.io.input_file import InputFileError, read_input
 from service.io.paths import OutputKind, PathGuard
 from service.io.state_file import check_replaceable, write_state
 from service.io.timeseries_csv import TimeseriesWriter
@@ -240,12 +241,9 @@ def print_summary(s: dict[str, Any]) -> None:
 def _load_truth(path: Path) -> list[dict[str, Any]]:
     """The maneuver records of a truth file; a file that is not one is bad input (65)."""
     try:
-        with path.open("rb") as fh:
-            data = fh.read(MAX_TRUTH_BYTES + 1)
-    except OSError as exc:
-        raise InputDataError(f"--truth {path}: cannot read ({exc.strerror or exc})") from None
-    if len(data) > MAX_TRUTH_BYTES:
-        raise InputDataError(f"--truth {path}: larger than {MAX_TRUTH_BYTES:,} bytes")
+        data = read_input(path, MAX_TRUTH_BYTES, "a truth file")
+    except InputFileError as exc:
+        raise InputDataError(f"--truth {exc}") from None
     try:
         doc = json.loads(data.decode("utf-8"))
         maneuvers = doc["maneuvers"]

@@ -50,7 +50,7 @@ from typing import Any, BinaryIO, Final, TextIO, cast
 import can
 import can.io.mf4
 from can.io.asc import ASCReader, ASCWriter
-from can.io.blf import FILE_HEADER_SIZE, BLFParseError, BLFReader
+from can.io.blf import BLFParseError, BLFReader
 from can.io.canutils import CanutilsLogReader, CanutilsLogWriter
 from can.io.csv import CSVReader, CSVWriter
 from can.io.generic import MessageWriter, TextIOMessageReader, TextIOMessageWriter
@@ -58,6 +58,13 @@ from can.io.mf4 import MF4Reader
 from can.io.trc import TRCReader, TRCWriter
 
 from service.errors import InputDataError, OutputError, UsageError
+from service.io.blf_objects import BlfDamage, BlfObjects, NotBlf, RefusedObject
+from service.io.input_file import (
+    MAX_LINE_BYTES,
+    InputFileError,
+    open_input,
+    skip_rest_of_line,
+)
 
 __all__ = [
     "MAX_LINE_BYTES",
@@ -77,17 +84,12 @@ READ_SUFFIXES: Final[tuple[str, ...]] = (".log", ".asc", ".blf", ".trc", ".csv",
 """Suffixes :func:`read_log` reads (python-can's readers minus ``.db``); all but ``.mf4`` also
 with ``.gz`` appended."""
 
-MAX_LINE_BYTES: Final = 65536
-"""A text line longer than this (without its newline) is one unreadable line."""
 
 _PROBATION_LINES: Final = 20
 """This many unreadable non-empty lines before any message: the file is not a log at all."""
 
 _QUOTE_CHARS: Final = 60
-_SKIP_CHUNK: Final = 1 << 16
 _BUFFER_BYTES: Final = 1 << 16
-_MAX_BLF_READ: Final = 64 << 20
-"""BLF log containers hold about 128 kB; a size field asking for more than this is corrupt."""
 
 _MF4_EXTRA: Final = "reading .mf4 needs the optional extra: pip install 'roadfriction[mf4]'"
 
@@ -278,14 +280,16 @@ def read_log(
         )
     if suffix == ".mf4" and not _have_asammdf():
         raise UsageError(_MF4_EXTRA)
-    try:
-        raw = open(path, "rb", buffering=_BUFFER_BYTES)  # noqa: SIM115 - closed by the generator
-    except OSError as exc:
-        raise InputDataError(f"{name}: cannot open ({exc.strerror or exc})") from None
+    try:  # a FIFO or a character device is a stream of log lines (a live recording)
+        raw = open_input(path, streams=True, buffering=_BUFFER_BYTES)
+    except InputFileError as exc:
+        raise InputDataError(str(exc)) from None
     report = on_problem if on_problem is not None else _warn
     stream: BinaryIO = raw
+    counted = _Counted(raw)
+    file_bytes: Callable[[], int] = counted.total
     if gz:
-        gzip_file = gzip.GzipFile(fileobj=raw, mode="rb")
+        gzip_file = gzip.GzipFile(fileobj=cast("BinaryIO", counted), mode="rb")
         stream = cast("BinaryIO", io.BufferedReader(_GzipRaw(gzip_file, raw), _BUFFER_BYTES))
     messages: Iterator[can.Message]
     if suffix in _TEXT_READERS:
@@ -296,7 +300,9 @@ def read_log(
             session.channel_filter = channel_filter
         messages = session.messages()
     elif suffix == ".blf":
-        messages = _read_blf(name, stream, report, gz)
+        if not gz:
+            stream = cast("BinaryIO", counted)
+        messages = _read_blf(name, stream, report, gz, file_bytes)
     else:
         with raw:
             empty = os.fstat(raw.fileno()).st_size == 0
@@ -437,6 +443,29 @@ class _Escape(Exception):
     def __init__(self, inner: BaseException) -> None:
         super().__init__(str(inner))
         self.inner = inner
+
+
+class _Counted:
+    """A file read through ``read``, counting the bytes (what a ``.blf.gz`` holds on disk,
+    for the BLF inflation bound)."""
+
+    __slots__ = ("_file", "_total")
+
+    def __init__(self, file: BinaryIO) -> None:
+        self._file = file
+        self._total = 0
+
+    def read(self, size: int = -1) -> bytes:
+        data = self._file.read(size)
+        self._total += len(data)
+        return data
+
+    def total(self) -> int:
+        """Bytes read so far."""
+        return self._total
+
+    def close(self) -> None:
+        self._file.close()
 
 
 class _GzipRaw(io.RawIOBase):
@@ -797,22 +826,10 @@ class _TextSession:
                 )
             raise _Escape(LogFormatError(f"{self.name}: not {self.a_fmt} log ({detail})"))
         try:
-            self._skip_rest_of_line()
+            skip_rest_of_line(cast("io.BufferedReader", self.stream))
         except Exception as exc:
             raise _Escape(self.stream_failed(exc)) from exc
         self.source_problem(reason)
-
-    def _skip_rest_of_line(self) -> None:
-        stream = cast("io.BufferedReader", self.stream)
-        while True:
-            chunk = stream.peek(_SKIP_CHUNK)
-            if not chunk:
-                return
-            end = chunk.find(b"\n", 0, _SKIP_CHUNK)
-            if end >= 0:
-                stream.read(end + 1)
-                return
-            stream.read(min(len(chunk), _SKIP_CHUNK))
 
     def stream_failed(self, exc: BaseException) -> BaseException:
         """Reading the file itself failed: report where, return the error to raise."""
@@ -888,42 +905,29 @@ class _TextSession:
 # binary formats
 
 
-class _BlfSource:
-    """The file handed to BLFReader: refuses absurd reads, remembers offsets for locations."""
-
-    __slots__ = ("_read", "pos", "start")
-
-    def __init__(self, stream: BinaryIO) -> None:
-        self._read = stream.read
-        self.pos = 0
-        self.start = 0
-
-    def read(self, size: int = -1) -> bytes:
-        if size < 0 or size > _MAX_BLF_READ:
-            raise BLFParseError(f"corrupt size field (asks to read {size} bytes)")
-        data = self._read(size)
-        self.start = self.pos
-        self.pos += len(data)
-        return data
-
-    def close(self) -> None:
-        """Nothing to close: :func:`_read_blf` owns the file."""
-
-
 def _read_blf(
-    name: str, stream: BinaryIO, report: ProblemHandler, gz: bool
+    name: str, stream: BinaryIO, report: ProblemHandler, gz: bool,
+    file_bytes: Callable[[], int],
 ) -> Iterator[can.Message]:
+    """python-can's BLFReader over :class:`~service.io.blf_objects.BlfObjects`: every size
+    checked, inflation bounded, refused objects reported (``byte N``: where in the file, after
+    gzip is undone for a ``.blf.gz``)."""
     where = " (uncompressed)" if gz else ""
-    source = _BlfSource(stream)
+
+    def refused(obj: RefusedObject) -> None:
+        report(LogProblem(name, f"byte {obj.offset}{where}", obj.reason))
+
+    source = BlfObjects(stream, file_bytes, refused)
     count = 0
     try:
         try:
             reader = BLFReader(cast("BinaryIO", source))
-        except (BLFParseError, struct.error) as exc:
+        except NotBlf as exc:
+            raise LogFormatError(f"{name}: not a BLF log ({exc})") from None
+        except struct.error:
             if source.pos == 0:
                 return  # an empty file: no messages
-            detail = "no BLF signature" if isinstance(exc, BLFParseError) else "file too short"
-            raise LogFormatError(f"{name}: not a BLF log ({detail})") from None
+            raise LogFormatError(f"{name}: not a BLF log (file too short)") from None
         except Exception as exc:
             raise LogFormatError(
                 f"{name}: not a readable BLF log: {_stream_reason(exc, gz)}"
@@ -932,23 +936,19 @@ def _read_blf(
             for count, message in enumerate(reader, 1):  # noqa: B007 - count is used below
                 yield message
         except Exception as exc:
-            if isinstance(exc, struct.error):
-                reason = f"BLF object cut short ({_describe(exc)})"
-            elif isinstance(exc, (BLFParseError, zlib.error)):
-                reason = f"unreadable BLF data ({_describe(exc)})"
+            if isinstance(exc, BlfDamage):
+                location, reason = exc.offset, exc.reason
             else:
-                reason = _stream_reason(exc, gz)
-            problem = LogProblem(name, f"byte {source.start}{where}", reason)
+                location = source.pos
+                if isinstance(exc, struct.error):
+                    reason = f"BLF object cut short ({_describe(exc)})"
+                elif isinstance(exc, (BLFParseError, zlib.error)):
+                    reason = f"unreadable BLF data ({_describe(exc)})"
+                else:
+                    reason = _stream_reason(exc, gz)
+            problem = LogProblem(name, f"byte {location}{where}", reason)
             report(problem)
             raise LogFormatError(f"{problem} (after {count} messages)") from None
-        if reader.file_size > FILE_HEADER_SIZE and source.pos < reader.file_size:
-            problem = LogProblem(
-                name,
-                f"byte {source.pos}{where}",
-                f"file truncated: its header declares {reader.file_size} bytes",
-            )
-            report(problem)
-            raise LogFormatError(f"{problem} (after {count} messages)")
     finally:
         stream.close()
 

@@ -19,6 +19,7 @@ from pydantic import ValidationError
 
 from service.config import Config
 from service.errors import ConfigError
+from service.io.input_file import InputFileError, read_input
 
 log = logging.getLogger(__name__)
 
@@ -173,20 +174,14 @@ def load_config(path: Path) -> Config:
     A world-writable regular file is used, with a warning (``/etc/roadfriction`` is root-owned
     0755 and its files are meant to be 0644).
     """
-    try:
-        with path.open("rb") as fh:
-            _warn_if_world_writable(path, os.fstat(fh.fileno()))
-            raw = fh.read(MAX_CONFIG_BYTES + 1)  # bounded: a config named /dev/zero, say
-        if len(raw) > MAX_CONFIG_BYTES:
-            raise ConfigError([f"{path}: too large for a configuration file (over "
-                               f"{MAX_CONFIG_BYTES // 1024**2} MiB)"])
+    try:  # a regular file only (a FIFO would block, /dev/zero never end), at most 1 MiB
+        raw = read_input(path, MAX_CONFIG_BYTES, "a configuration file",
+                         check=lambda st: _warn_if_world_writable(path, st))
         text = raw.decode("utf-8")
-    except FileNotFoundError:
-        raise ConfigError([f"{path}: no such file"]) from None
+    except InputFileError as exc:
+        raise ConfigError([str(exc)]) from None
     except UnicodeDecodeError as exc:
         raise ConfigError([f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})"]) from None
-    except OSError as exc:
-        raise ConfigError([f"{path}: cannot read: {exc.strerror or exc}"]) from None
     return parse_config(text, str(path))
 
 

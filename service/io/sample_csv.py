@@ -2,22 +2,32 @@
 
 A header line is required (it tells whether a velocity column is present). Blank lines and
 lines starting with ``#`` are skipped; a malformed line is reported with its location and
-skipped; a file that is not such a CSV at all raises :class:`InputDataError`. Streams: memory
-does not grow with the file.
+skipped; a file that is not such a CSV at all raises :class:`InputDataError`.
+
+Bounded whatever the file holds: it is read in binary, one line of at most
+:data:`~service.io.input_file.MAX_LINE_BYTES` at a time (a longer one is a bad line, skipped in
+chunks; as the header, the file is no sample CSV), each line decoded on its own (a line that
+is not UTF-8 is a bad line). Skipped lines are counted, and only the first
+:data:`MAX_BAD_LINES_KEPT` are kept for the report (``estimate /dev/zero`` used to end in a
+MemoryError, and 3 million bad lines took 743 MB to list).
 """
 
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import BinaryIO, Final, cast
 
 from service.errors import InputDataError
+from service.io.input_file import MAX_LINE_BYTES, InputFileError, open_input, skip_rest_of_line
 
 WHEEL_COLUMNS = ("t_s", "fl_mps", "fr_mps", "rl_mps", "rr_mps")
 VELOCITY_COLUMN = "velocity_mps"
+MAX_BAD_LINES_KEPT: Final = 20
+"""Skipped lines kept with their reason (the rest are only counted)."""
 
 
 @dataclass(frozen=True)
@@ -38,12 +48,53 @@ class BadLine:
     reason: str
 
 
+@dataclass
+class BadLines:
+    """The skipped lines: all counted, the first ``keep`` kept."""
+
+    keep: int = MAX_BAD_LINES_KEPT
+    count: int = 0
+    kept: list[BadLine] = field(default_factory=list)
+
+    def add(self, line: int, reason: str) -> None:
+        """Count one skipped line (and keep it while fewer than ``keep`` are kept)."""
+        self.count += 1
+        if len(self.kept) < self.keep:
+            self.kept.append(BadLine(line, reason))
+
+
+def _lines(stream: BinaryIO) -> Iterator[tuple[int, str, str | None]]:
+    """(line number, text, problem) per line: problem ``None`` for a readable line, else why
+    it is not (over-long: skipped to its end in chunks; not UTF-8) and the text empty."""
+    readline = stream.readline
+    lineno = 0
+    while True:
+        raw = readline(MAX_LINE_BYTES)
+        if not raw:
+            return
+        lineno += 1
+        if len(raw) == MAX_LINE_BYTES and raw[-1] != 10:
+            skip_rest_of_line(cast("io.BufferedReader", stream))
+            yield lineno, "", f"line longer than {MAX_LINE_BYTES} bytes"
+            continue
+        try:
+            yield lineno, raw.decode("utf-8"), None
+        except UnicodeDecodeError as exc:
+            yield lineno, "", f"not UTF-8 text ({exc.reason} at byte {exc.start})"
+
+
 def read_samples(
-    stream: TextIO, source: str, bad_lines: list[BadLine] | None = None
+    stream: BinaryIO, source: str, bad_lines: BadLines | None = None
 ) -> Iterator[SampleRow]:
-    """Yield samples; append skipped lines to ``bad_lines`` (if given)."""
+    """Yield samples from a stream opened in binary (:func:`open_samples`); count skipped
+    lines in ``bad_lines`` (if given)."""
     header: list[str] | None = None
-    for lineno, raw in enumerate(stream, start=1):
+    for lineno, raw, problem in _lines(stream):
+        if problem is not None:
+            if header is None:
+                raise InputDataError(f"{source}:{lineno}: not a sample CSV: {problem}")
+            _add(bad_lines, lineno, problem)
+            continue
         text = raw.strip()
         if not text or text.startswith("#"):
             continue
@@ -57,15 +108,15 @@ def read_samples(
             header = fields
             continue
         if len(fields) != len(header):
-            _bad(bad_lines, lineno, f"expected {len(header)} fields, got {len(fields)}")
+            _add(bad_lines, lineno, f"expected {len(header)} fields, got {len(fields)}")
             continue
         try:
             values = [float(f) for f in fields]
         except ValueError as exc:
-            _bad(bad_lines, lineno, f"not a number ({exc})")
+            _add(bad_lines, lineno, f"not a number ({exc})")
             continue
         if not all(math.isfinite(v) for v in values):
-            _bad(bad_lines, lineno, "non-finite value")
+            _add(bad_lines, lineno, "non-finite value")
             continue
         yield SampleRow(
             line=lineno,
@@ -77,14 +128,15 @@ def read_samples(
         raise InputDataError(f"{source}: empty file: no header line")
 
 
-def _bad(bad_lines: list[BadLine] | None, line: int, reason: str) -> None:
+def _add(bad_lines: BadLines | None, line: int, reason: str) -> None:
     if bad_lines is not None:
-        bad_lines.append(BadLine(line, reason))
+        bad_lines.add(line, reason)
 
 
-def open_samples(path: Path) -> TextIO:
-    """Open a sample CSV for reading, mapping OS errors to :class:`InputDataError`."""
+def open_samples(path: Path) -> BinaryIO:
+    """Open a sample CSV for reading (a regular file, or a FIFO or character device streaming
+    one), mapping every problem to :class:`InputDataError`."""
     try:
-        return path.open("r", encoding="utf-8", newline="")
-    except OSError as exc:
-        raise InputDataError(f"{path}: cannot open: {exc.strerror or exc}") from None
+        return open_input(path, streams=True)
+    except InputFileError as exc:
+        raise InputDataError(str(exc)) from None

@@ -82,6 +82,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from service.errors import StateError
+from service.io.input_file import InputFileError, InputProblem, read_input
 from service.io.paths import describe_mode
 
 SCHEMA_VERSION = 1
@@ -252,12 +253,26 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view) :]
 
 
-def _read_regular(path: Path, st: os.stat_result) -> bytes | None:
-    """The contents of the regular file ``path`` (``st`` its stat); ``None`` when it is over
-    MAX_STATE_BYTES (not ours, and not read whole). Raises OSError."""
-    if st.st_size > MAX_STATE_BYTES:
-        return None
-    return path.read_bytes()
+def _os_reason(exc: InputFileError) -> str:
+    """``Permission denied``: the OS's words for why an input could not be read."""
+    cause = exc.os_error
+    return (cause.strerror or str(cause)) if cause is not None else exc.detail
+
+
+def _errno_token(exc: InputFileError) -> str:
+    return errno_name(exc.os_error) if exc.os_error is not None else "EIO"
+
+
+def _read_regular(path: Path) -> bytes | None:
+    """The contents of the regular file ``path``; ``None`` when it is over MAX_STATE_BYTES
+    (not ours, and not read whole). Raises InputFileError (missing, not a regular file,
+    unreadable)."""
+    try:
+        return read_input(path, MAX_STATE_BYTES, "calibration state")
+    except InputFileError as exc:
+        if exc.problem is InputProblem.TOO_LARGE:
+            return None
+        raise
 
 
 def _is_ours(data: bytes | None) -> bool:
@@ -292,12 +307,17 @@ def check_replaceable(path: Path, *, replace_any: bool = False) -> None:
     if replace_any:
         return
     try:
-        data = _read_regular(path, st)
-    except OSError as exc:
+        data = _read_regular(path)
+    except InputFileError as exc:
+        if exc.problem is InputProblem.MISSING:
+            return  # gone since the stat: nothing to lose
+        if exc.problem is InputProblem.NOT_REGULAR:  # swapped since the stat
+            raise StateRefused(f"{where}: it is {describe_mode(exc.mode or 0)}, not a regular "
+                               "file; refusing to replace it", "not a regular file") from None
         raise StateRefused(
             f"{where}: cannot read the file there to check that it is calibration state "
-            f"({exc.strerror or exc}); refusing to replace it",
-            f"unreadable: {errno_name(exc)}") from exc
+            f"({_os_reason(exc)}); refusing to replace it",
+            f"unreadable: {_errno_token(exc)}") from exc
     if not _is_ours(data):
         raise StateRefused(
             f"{where}: the file there is not a calibration state document; refusing to "
@@ -435,18 +455,16 @@ def load_state(path: Path, *, set_aside: bool = False) -> LoadResult:
                ) -> LoadResult:
         return LoadResult(None, f"{path}: {problem}; {tail}", None, status, problem, reason)
 
-    try:
-        st = os.stat(path)
-        data = _read_regular(path, st) if stat.S_ISREG(st.st_mode) else None
-    except FileNotFoundError:
-        return LoadResult(None, None, None, LoadStatus.MISSING)
-    except OSError as exc:
+    try:  # never a FIFO (it would block), a device or a directory; at most MAX_STATE_BYTES
+        data = _read_regular(path)
+    except InputFileError as exc:
+        if exc.problem is InputProblem.MISSING:
+            return LoadResult(None, None, None, LoadStatus.MISSING)
+        if exc.problem is InputProblem.NOT_REGULAR:
+            return failed(LoadStatus.NOT_REGULAR, f"calibration state {exc.detail}",
+                          "not a regular file", "not using it, and not replacing it")
         return failed(LoadStatus.UNREADABLE,
-                      f"cannot read calibration state ({exc.strerror or exc})", errno_name(exc))
-    if not stat.S_ISREG(st.st_mode):
-        return failed(LoadStatus.NOT_REGULAR,
-                      f"calibration state is {describe_mode(st.st_mode)}, not a regular file",
-                      "not a regular file", "not using it, and not replacing it")
+                      f"cannot read calibration state ({_os_reason(exc)})", _errno_token(exc))
     try:
         if data is None:
             raise _Invalid(f"larger than {MAX_STATE_BYTES // (1024 * 1024)} MiB")

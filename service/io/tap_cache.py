@@ -35,6 +35,7 @@ from service.core.ofd import (
     worst_case_mse,
 )
 from service.errors import FilterDesignError
+from service.io.input_file import InputFileError, read_input
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +50,8 @@ MAX_RESIDUAL = 1e-9
 MSE_RTOL = 1e-9
 """Relative agreement of the recorded and the recomputed worst-case MSE."""
 
+MAX_CACHE_FILE_BYTES = 1 << 20
+"""A cache file holds one design (a few kB); a larger one is refused unread."""
 _LOAD_ERRORS = (OSError, ValueError, KeyError, TypeError, RecursionError)
 
 
@@ -123,13 +126,15 @@ def _read_cache_file(path: Path) -> dict[str, OFDDesign]:
     """The designs of one cache file, if it can be trusted (:func:`_check_trusted`).
 
     The file is checked through the descriptor it is read from (no symlink followed, no wait on
-    a FIFO), so it cannot be swapped between the check and the read.
+    a FIFO), so it cannot be swapped between the check and the read; at most
+    MAX_CACHE_FILE_BYTES are read.
     """
-    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
-    with os.fdopen(fd, "rb") as fh:
-        _check_trusted(os.fstat(fh.fileno()))
-        text = fh.read().decode("utf-8")
-    return _read_designs(text)
+    try:
+        data = read_input(path, MAX_CACHE_FILE_BYTES, "a tap cache file",
+                          follow_symlinks=False, check=_check_trusted)
+    except InputFileError as exc:
+        raise ValueError(exc.detail) from None
+    return _read_designs(data.decode("utf-8"))
 
 
 def _dump_designs(designs: dict[str, OFDDesign]) -> str:

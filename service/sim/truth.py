@@ -38,9 +38,3 @@ def truth_document(program: Program, seed: int, truth: list[ManeuverTruth], t0: 
 def write_truth(path: Path, document: dict[str, Any]) -> None:
     """Write the truth file (pretty-printed JSON)."""
     path.write_text(json.dumps(document, indent=1, allow_nan=False) + "\n", encoding="utf-8")
-
-
-def load_truth(path: Path) -> dict[str, Any]:
-    """Read a truth file back."""
-    data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
-    return data
