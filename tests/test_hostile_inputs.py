@@ -203,18 +203,20 @@ def test_garbage_lines_are_reported_and_change_nothing(
     log.write_bytes(b"\n".join(lines))
     rc, err, out = _replay(capsys, log, "--events", tmp_path / "ev.jsonl", "--json")
     assert rc == 0
-    # "(nan) can0 0B0#" is a frame to python-can (dropped: bad_timestamp); the ID filter
-    # (as the daemon's kernel filter) passes only mapped IDs, so "XYZ#00" is counted as an
-    # unmapped frame, not parsed; with --no-filter it is a bad line too.
-    assert len(err) == 5, err
+    # "(nan) can0 0B0#" is a frame to python-can (dropped: bad_timestamp). "XYZ#00" is not an
+    # ID python-can reads, so the ID filter leaves the line to python-can, which rejects it:
+    # a bad line with the filter as without (the filter used to count it as an unmapped
+    # frame, silently).
+    assert len(err) == 6, err
     assert all(e.startswith(f"roadfriction: {log}:line ") and e.endswith(": skipped")
                for e in err)
+    assert "'(1000.5) can0 XYZ#00'" in err[2]
     summary = json.loads(out)
-    assert summary["log_problems"] == 5 and summary["dropped"] == {"bad_timestamp": 1}
-    assert summary["ignored_unmapped"] == 1
+    assert summary["log_problems"] == 6 and summary["dropped"] == {"bad_timestamp": 1}
+    assert summary["ignored_unmapped"] == 0
     assert _events(tmp_path / "ev.jsonl") == clean[0]
-    rc, err, out = _replay(capsys, log, "--json", "--no-filter")
-    assert rc == 0 and len(err) == 6 and "'(1000.5) can0 XYZ#00'" in err[2]
+    rc, no_filter, out = _replay(capsys, log, "--json", "--no-filter")
+    assert rc == 0 and no_filter == err
 
 
 def _written(suffix: str) -> Callable[[Path], bytes]:

@@ -36,8 +36,10 @@ class ErrorState:
 def decode_error_frame(can_id: int, data: bytes | bytearray) -> ErrorState:
     """Decode an error frame's class bits (``can_id``) and controller status (``data[1]``).
 
-    A frame without details (as read back from a log file, where the class bits are lost)
-    counts as a bus error: faulty.
+    A frame without details (class bits and data all zero: read back from a format that keeps
+    no class, ASC, BLF, or a candump ``20000080#`` that python-can's writer makes of every error
+    frame) counts as a bus error: faulty. Candump lines keep the class and the data
+    (``service.io.can_log`` builds the frame as the daemon's socket delivers it).
     """
     ctrl = data[1] if len(data) > 1 else 0
     has_details = bool(can_id & 0x1FFFFFFF) or any(data)

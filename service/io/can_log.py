@@ -121,13 +121,15 @@ class IdFilter:
     filter in front of the daemon: ``replay`` sees exactly what the daemon would.
 
     For candump ``.log`` files the test runs on the raw line, before python-can parses it (most
-    of a full bus is skipped unparsed); for the other formats after parsing. The first message
+    of a full bus is skipped unparsed), by python-can's own rules for the ID text, so that it
+    drops exactly the lines python-can would read as unmapped frames; for the other formats
+    after parsing. The first message
     of a file always passes (it anchors the output cycle of ``replay``; with a
     :class:`ChannelFilter`, the first message on its channel). ``skipped`` counts
     the frames left out and ``last_t`` is the latest timestamp among them.
     """
 
-    __slots__ = ("_last_line", "_last_t", "ids", "skipped", "tokens")
+    __slots__ = ("_last_line", "_last_t", "decisions", "ids", "skipped", "tokens")
 
     def __init__(self, ids: Iterable[tuple[int, bool]]) -> None:
         self.ids = frozenset(ids)
@@ -136,6 +138,9 @@ class IdFilter:
             text = f"{can_id:08X}" if extended else f"{can_id:03X}"
             tokens.update((text, text.lower()))
         self.tokens = frozenset(tokens)
+        """The usual spellings of the mapped IDs (candump's): a line with one passes at once."""
+        self.decisions: dict[str, bool] = {}
+        """Per ID text of a candump line: does it pass (see ``_FilteredLines``)."""
         self.skipped = 0
         self._last_t: float | None = None
         self._last_line: str | None = None
@@ -579,13 +584,28 @@ class _ProbationLines(_Lines):
 _ODD_HEX: Final = "odd number of data digits (a line cut short?)"
 """python-can reads ``0B0#DC1CDC1`` as 4 bytes, the last one from a single digit (0x01)."""
 
-_ERROR_FLAG_DIGITS = frozenset("2367abefABEF")  # first hex digit of an ID with CAN_ERR_FLAG
+CAN_ERR_FLAG: Final = 0x20000000
+"""``linux/can.h``: the ID of an error frame has this bit (candump prints it: ``20000040#…``)."""
+CAN_ERR_MASK: Final = 0x1FFFFFFF
+CAN_EFF_FLAG: Final = 0x80000000
+CAN_SFF_MASK: Final = 0x7FF
+_MAX_DECISIONS: Final = 1 << 16
+"""ID spellings whose verdict the raw-line filter remembers (a bus has a few hundred IDs)."""
 
 
 class _FilteredLines(_Lines):
-    """:class:`_Lines` that drops candump lines of IDs outside the session's
-    :class:`IdFilter` before python-can parses them (error frames always pass), and, with a
-    :class:`ChannelFilter`, lines of other channels."""
+    """:class:`_Lines` that drops candump lines python-can would read as a frame of an ID
+    outside the session's :class:`IdFilter`, before python-can parses them, and, with a
+    :class:`ChannelFilter`, lines of other channels.
+
+    Dropped is only what python-can itself would read so: the line splits into the fields its
+    reader unpacks (``(time) channel id#data [R|T]``, any blanks), and ``int(id, 16)`` with
+    ``len(id) > 3`` as "extended" (python-can's rules) names an unmapped data frame; ``B0``,
+    ``0b0``, ``0B0``, ``000000B0`` (extended), ``800000B0`` are each judged as python-can reads
+    them. Every error frame (``CAN_ERR_FLAG`` in the ID), every line whose ID python-can would
+    not read, and every line of another shape passes, for python-can to parse or report.
+    The canonical spelling of a mapped ID (``0B0``, ``0b0``) passes without splitting the line.
+    """
 
     __slots__ = ()
 
@@ -593,50 +613,102 @@ class _FilteredLines(_Lines):
         session = self._session
         flt = session.id_filter
         assert flt is not None
-        if session.channel_filter is not None:
-            return self._next_on_channel(flt, session.channel_filter)
+        cflt = session.channel_filter
         tokens = flt.tokens
-        while True:
-            line = _Lines.__next__(self)
-            h = line.find("#")
-            if h > 0:
-                token = line[line.rfind(" ", 0, h) + 1 : h]
-                if token not in tokens and (len(token) != 8 or token[0] not in
-                                            _ERROR_FLAG_DIGITS):
-                    flt.skipped += 1
-                    flt._last_line = line
-                    continue
-            return line
-
-    def _next_on_channel(self, flt: IdFilter, cflt: ChannelFilter) -> str:
-        """:meth:`__next__` with a channel filter: ``(time) channel id#data [T|R]`` lines of
-        another channel are dropped; on the channel, the ID filter applies once a first frame
-        of the channel has passed (it anchors the output grid, filter or not). A line of any
-        other shape is left to python-can (and to :func:`_on_channel` after it)."""
-        tokens = flt.tokens
-        want = cflt.channel
+        decisions = flt.decisions
+        ids = flt.ids
         while True:
             line = _Lines.__next__(self)
             h = line.find("#")
             if h <= 0:
                 return line
-            fields = line[:h].split()
-            if len(fields) != 3:
+            s = line.rfind(" ", 0, h)
+            can_id = line[s + 1 : h]
+            if cflt is None and can_id in tokens:
+                return line  # a mapped ID's usual spelling: passing is always safe
+            first = line.find(" ", 0, s)
+            if 0 < first < s - 1 and line.find(" ", first + 1, s) < 0 and (
+                    line[:h].isprintable()):
+                # "(time) channel id#…" with two single spaces and no other blank (a tab, a
+                # Unicode space: not printable) before the first '#': python-can's second
+                # field and ID text are exactly these
+                channel = line[first + 1 : s]
+                hashes = "#"
+            else:
+                fields = line.split()  # as python-can splits it, then its shape check
+                count = len(fields)
+                if count != 3 and not (count == 4 and line.rstrip()[-2:].lower() in (" r",
+                                                                                      " t")):
+                    return line  # python-can fails on it: let it report the line
+                channel = fields[1]
+                can_id, hashes, _ = fields[2].partition("#")
+            if cflt is not None:
+                if channel != cflt.channel:
+                    channel = channel_name(channel)
+                    if channel != cflt.channel:
+                        cflt.skip(channel)
+                        continue
+                if not cflt.passed:
+                    return line  # the channel's first frame anchors the output grid
+            keep = decisions.get(can_id)
+            if keep is None:
+                keep = _keeps(can_id, hashes, ids)
+                if len(decisions) < _MAX_DECISIONS:
+                    decisions[can_id] = keep
+            if keep:
                 return line
-            name = fields[1]
-            if name != want:
-                name = channel_name(name)
-                if name != want:
-                    cflt.skip(name)
-                    continue
-            if not cflt.passed:
-                return line
-            token = fields[2]
-            if token not in tokens and (len(token) != 8 or token[0] not in _ERROR_FLAG_DIGITS):
-                flt.skipped += 1
-                flt._last_line = line
-                continue
-            return line
+            flt.skipped += 1
+            flt._last_line = line
+
+
+def _keeps(can_id: str, hashes: str, ids: frozenset[tuple[int, bool]]) -> bool:
+    """Whether python-can would read the ID text ``can_id`` of a candump frame as an error
+    frame or a mapped ID, or fail on it (then it must see the line to report it)."""
+    if not hashes:
+        return True  # no '#': python-can fails on the line
+    try:
+        value = int(can_id, 16)  # exactly python-can's conversion (0x, _, Unicode digits...)
+    except ValueError:
+        return True
+    return bool(value & CAN_ERR_FLAG) or (value & CAN_ERR_MASK, len(can_id) > 3) in ids
+
+
+def _with_error_class(message: can.Message, line: str) -> can.Message:
+    """A candump frame whose ID has ``CAN_ERR_FLAG`` as the daemon's socket delivers it: an
+    error frame whose ``arbitration_id`` holds the error class bits (bus-off 0x40, controller
+    0x04, ...) and whose data holds the details (``data[1]``: error-passive, warning), masked
+    as python-can's SocketCAN interface masks the kernel's ``can_id``.
+
+    python-can's candump reader makes an error frame only when the bus-error bit 0x80 is set,
+    and then drops the class, the data and the channel; any other error frame (a bus-off
+    ``20000040#…``, an error-passive ``20000004#0010…``) it reads as an extended data frame of
+    ID 0x40 or 0x04. The line is read again by python-can with the flag cleared (so that data,
+    direction and channel are parsed by its rules), and the error frame built from that.
+    ``20000080#`` without data is what python-can's own writer makes of *every* error frame
+    (candump writes 8 data bytes): its class is unknown, so it stays an error frame without
+    details, as in the formats that keep no class (ASC, BLF). ``message`` is returned as it is
+    when the line is not an error frame."""
+    fields = line.split()
+    can_id, _, rest = fields[2].partition("#")
+    value = int(can_id, 16)
+    if not value & CAN_ERR_FLAG:
+        return message
+    if message.is_error_frame:
+        fields[2] = f"{value & CAN_ERR_MASK:08X}#{rest}"
+        message = next(iter(CanutilsLogReader(io.StringIO(" ".join(fields)))))
+        if not rest:
+            value = 0  # python-can's writer: no class, no details
+    extended = bool(value & CAN_EFF_FLAG)
+    return can.Message(
+        timestamp=message.timestamp,
+        arbitration_id=value & (CAN_ERR_MASK if extended else CAN_SFF_MASK),
+        is_extended_id=extended,
+        is_error_frame=True,
+        is_rx=message.is_rx,
+        dlc=message.dlc,
+        data=message.data,
+        channel=message.channel,
+    )
 
 
 class _AfterDummy:
@@ -701,11 +773,14 @@ class _TextSession:
     def messages(self) -> Iterator[can.Message]:
         """The reader's messages; bad lines reported, the reader restarted after each."""
         candump = isinstance(self.reader, CanutilsLogReader)
+        lines = self.lines
         try:
             generator = iter(self.reader)
             while self.probation:
                 try:
                     message = next(generator)
+                    if candump and (message.is_extended_id or message.is_error_frame):
+                        message = _with_error_class(message, self.lines.line)
                     if candump and message.dlc != len(message.data) and not (
                             message.is_remote_frame):
                         raise ValueError(_ODD_HEX)
@@ -723,9 +798,12 @@ class _TextSession:
             while True:
                 try:
                     for message in generator:
-                        if candump and message.dlc != len(message.data) and not (
-                                message.is_remote_frame):
-                            raise ValueError(_ODD_HEX)  # reported and skipped like any bad line
+                        if candump:
+                            if message.is_extended_id or message.is_error_frame:
+                                message = _with_error_class(message, lines.line)
+                            if message.dlc != len(message.data) and not (
+                                    message.is_remote_frame):
+                                raise ValueError(_ODD_HEX)  # reported, skipped: a bad line
                         yield message
                     return
                 except _Escape as escape:
