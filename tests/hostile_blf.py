@@ -11,9 +11,11 @@ of inner objects (CAN messages: type 1, version-1 header of 16 more bytes, then 
 
 from __future__ import annotations
 
+import gzip
 import struct
 import zlib
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 
 from can.io.blf import (
     CAN_MSG_STRUCT,
@@ -92,13 +94,21 @@ def spanning_object(containers: int, piece: int = 64, declared: int = 0xFFFFFFF0
         container(head if i == 0 else bytes(piece)) for i in range(containers))
 
 
-def tiny_objects(count: int, per_container: int = 4096) -> bytes:
-    """``count`` 16-byte objects of a type python-can ignores, in uncompressed containers: the
-    most objects per byte a file can make anyone walk."""
+def write_tiny_objects(path: Path, count: int, per_container: int = 4096) -> Path:
+    """Write (gzip-compressed) ``count`` 16-byte objects of a type python-can ignores, in
+    uncompressed containers: the most objects per byte a file can make anyone walk. Written
+    container by container (the test process must not grow: a child's peak RSS starts from
+    its parent's)."""
     obj = OBJ_HEADER_BASE_STRUCT.pack(b"LOBJ", 16, 1, 16, 0)
     full, rest = divmod(count, per_container)
-    body = container(obj * per_container) * full + (container(obj * rest) if rest else b"")
-    return file_header() + body
+    block = container(obj * per_container)
+    with gzip.open(path, "wb", compresslevel=9) as out:
+        out.write(file_header())
+        for _ in range(full):
+            out.write(block)
+        if rest:
+            out.write(container(obj * rest))
+    return path
 
 
 def drive_containers(frames: Iterable[tuple[float, int, bytes]], *, method: int = 2,

@@ -13,10 +13,7 @@ from __future__ import annotations
 
 import functools
 import math
-import signal
 import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import can
@@ -25,6 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import REPO
+from measured import time_limit
 from service.can.decoder import MAX_TIMESTAMP_S
 from service.core.classifier import FrictionClass
 from service.core.qualifier import Qualifier
@@ -51,22 +49,6 @@ from fuzz_frames import (
 CONFIGS = available_configs()
 FAST = settings(max_examples=100, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-
-
-@contextmanager
-def time_limit(seconds: float) -> Iterator[None]:
-    """Fail (instead of hanging the suite) when the body runs longer than ``seconds``."""
-
-    def expired(signum: int, frame: Any) -> None:
-        raise Violation(f"still running after {seconds:g} s (a hang)")
-
-    previous = signal.signal(signal.SIGALRM, expired)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
 
 
 @functools.cache
@@ -215,7 +197,7 @@ def run_with_insertions(name: str, window: tuple[int, int], inserts: list[tuple[
             k += 1
             oracle.frames(proc.tick(now), f"{where} then tick({now!r})")
 
-    with time_limit(5.0):
+    with time_limit(5.0, Violation):
         for i in range(lo, hi):
             m = stream[i]
             valid = can.Message(timestamp=m.timestamp + offset, arbitration_id=m.arbitration_id,
@@ -302,7 +284,7 @@ def test_random_frames_and_ticks_alone(name: str, data: st.DataObject) -> None:
     steps = data.draw(st.lists(st.one_of(garbage, error_frames, ticks), min_size=1,
                                max_size=150), label="steps")
     last = t
-    with time_limit(5.0):
+    with time_limit(5.0, Violation):
         for action in steps:
             t += 0.01
             kind = action[0]
@@ -406,7 +388,7 @@ def test_huge_timestamps_neither_hang_nor_burst(t: float) -> None:
     Such a timestamp is now a bad timestamp, like NaN: no frame, no time base."""
     proc = build_processor("default")
     oracle = Oracle(proc)
-    with time_limit(5.0):
+    with time_limit(5.0, Violation):
         for msg in (_wheels(t), _wheels(t), can.Message(timestamp=t, arbitration_id=0x123),
                     can.Message(timestamp=t, is_error_frame=True)):
             oracle.frames(proc.process(msg), repr(msg))

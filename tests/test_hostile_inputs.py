@@ -15,8 +15,6 @@ import gzip
 import json
 import os
 import shutil
-import subprocess
-import sys
 import threading
 import time
 import zlib
@@ -27,6 +25,8 @@ import can
 import pytest
 
 from conftest import REPO
+from measured import baseline_rss as replay_baseline_rss
+from measured import measured
 from service.cli import main
 from synthetic_can import write_log
 
@@ -402,33 +402,13 @@ def test_usage_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
 
 # -- huge files: bounded memory, measured in a subprocess ---------------------------------------
 
-_MEASURE = """
-import resource, sys, time
-from service.cli import main
-t = time.perf_counter()
-rc = main(sys.argv[1:])
-print(f"MEASURED {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss} "
-      f"{time.perf_counter() - t:.3f}", file=sys.stderr)
-sys.exit(rc)
-"""
-
-
-def _measured(*args: str | Path) -> tuple[int, list[str], str, int, float]:
-    """(exit code, stderr lines, stdout, peak RSS in kB, seconds inside main)."""
-    proc = subprocess.run([sys.executable, "-c", _MEASURE, *map(str, args)],
-                          capture_output=True, text=True, cwd=REPO, timeout=600)
-    assert "Traceback" not in proc.stderr, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    _, rss, secs = lines[-1].split()
-    return proc.returncode, lines[:-1], proc.stdout, int(rss), float(secs)
+_measured = measured
 
 
 @pytest.fixture(scope="module")
 def baseline_rss() -> int:
     """Peak RSS of replaying the 250 kB example log (imports included)."""
-    rc, _, _, rss, _ = _measured("replay", DRIVE, "--config", CONFIG, "--no-progress")
-    assert rc == 0
-    return rss
+    return replay_baseline_rss(CONFIG)
 
 
 def test_three_gigabyte_sparse_log(tmp_path: Path, baseline_rss: int) -> None:

@@ -222,7 +222,9 @@ class BlfObjects:
             if signature != b"LOBJ":
                 raise BlfDamage(offset, "unreadable BLF data (no object signature where an "
                                 "object should start)")
-            _check_size(offset, size)
+            damage = _size_damage(offset, size)
+            if damage is not None:
+                raise damage
             body_size = size - _BASE_SIZE
             padding = size % 4  # python-can's writer pads so; its reader skips as much
             if obj_type != _LOG_CONTAINER:
@@ -307,6 +309,7 @@ class BlfObjects:
         found = inner.find
         unpack = _BASE.unpack_from
         ready: list[bytes] = []
+        damage: BlfDamage | None = None  # raised once the objects before it are delivered
         p = self._p
         end = len(inner)
         while True:
@@ -314,7 +317,8 @@ class BlfObjects:
             if i < 0:
                 if end - p >= 8:
                     where, inside = self._where(p)
-                    raise BlfDamage(where, f"unreadable BLF data (no object signature{inside})")
+                    damage = BlfDamage(where, f"unreadable BLF data (no object "
+                                       f"signature{inside})")
                 break
             if end - i < _BASE_SIZE:
                 p = i
@@ -322,7 +326,8 @@ class BlfObjects:
             _, _, version, size, obj_type = unpack(inner, i)
             if size < _BASE_SIZE or size > MAX_OBJECT_BYTES:
                 where, inside = self._where(i)
-                _check_size(where, size, inside)
+                damage = _size_damage(where, size, inside)
+                break
             if end - i < size:
                 p = i
                 self._need = i + size
@@ -341,6 +346,8 @@ class BlfObjects:
             p = i + size
         if ready:
             yield _container(ready)
+        if damage is not None:
+            raise damage
         self._p = p
         if p > _TRIM_BYTES and p * 2 > len(inner):
             del inner[:p]
@@ -368,18 +375,21 @@ class BlfObjects:
                             f"{self.file_size} bytes")
 
 
-def _check_size(offset: int, size: int, inside: str = "") -> None:
+def _size_damage(offset: int, size: int, inside: str = "") -> BlfDamage | None:
     """Every object must hold at least its header (else reading would not advance) and at
     most MAX_OBJECT_BYTES; ``inside`` locates an object inside a container."""
     if size == 0:
-        raise BlfDamage(offset, f"refused: an object of declared size 0{inside} (reading "
-                        "would never advance)")
+        return BlfDamage(offset, f"refused: an object of declared size 0{inside} (reading "
+                         "would never advance)")
     if size < _BASE_SIZE:
-        raise BlfDamage(offset, f"refused: an object of declared size {size}{inside}, "
-                        f"smaller than its {_BASE_SIZE}-byte header (reading would not advance)")
+        return BlfDamage(offset, f"refused: an object of declared size {size}{inside}, "
+                         f"smaller than its {_BASE_SIZE}-byte header (reading would not "
+                         "advance)")
     if size > MAX_OBJECT_BYTES:
-        raise BlfDamage(offset, f"unreadable BLF data (corrupt size field: an object of "
-                        f"{size:,} bytes{inside}, over the {MAX_OBJECT_BYTES >> 20} MiB limit)")
+        return BlfDamage(offset, f"unreadable BLF data (corrupt size field: an object of "
+                         f"{size:,} bytes{inside}, over the {MAX_OBJECT_BYTES >> 20} MiB "
+                         "limit)")
+    return None
 
 
 def _cut_short(offset: int, size: int) -> BlfDamage:

@@ -65,7 +65,8 @@ class BadLines:
 
 def _lines(stream: BinaryIO) -> Iterator[tuple[int, str, str | None]]:
     """(line number, text, problem) per line: problem ``None`` for a readable line, else why
-    it is not (over-long: skipped to its end in chunks; not UTF-8) and the text empty."""
+    it is not (over-long: skipped to its end in chunks once the caller reads on; not UTF-8)
+    and the text empty."""
     readline = stream.readline
     lineno = 0
     while True:
@@ -74,8 +75,10 @@ def _lines(stream: BinaryIO) -> Iterator[tuple[int, str, str | None]]:
             return
         lineno += 1
         if len(raw) == MAX_LINE_BYTES and raw[-1] != 10:
-            skip_rest_of_line(cast("io.BufferedReader", stream))
+            # said first: as the header, the caller stops here, without reading on through
+            # what may be an endless line (estimate /dev/zero)
             yield lineno, "", f"line longer than {MAX_LINE_BYTES} bytes"
+            skip_rest_of_line(cast("io.BufferedReader", stream))
             continue
         try:
             yield lineno, raw.decode("utf-8"), None
