@@ -7,7 +7,8 @@ unbounded reads reproduced, for each kind of input and command (``docs/reliabili
   regression fails instead of hanging the suite;
 * ``/dev/zero`` as ``--state``, as estimate's CSV: read until memory ran out (``estimate
   /dev/zero``: MemoryError);
-* ``estimate`` kept and printed every bad line (3 million: 743 MB);
+* ``estimate`` kept and printed every bad line (3 million: 743 MB), ``design-filter
+  --from-log`` kept every unreadable log line;
 * what still works: a FIFO or a character device streaming a log or a sample CSV.
 """
 
@@ -24,12 +25,14 @@ import pytest
 
 from conftest import REPO
 from measured import measured
+from service.io.config_file import load_config
 from service.io.input_file import (
     InputFileError,
     InputProblem,
     open_input,
     read_input,
 )
+from service.io.velocity_log import MAX_PROBLEMS_KEPT, read_velocity_series
 
 CONFIG = REPO / "config.yaml"
 DRIVE = REPO / "examples" / "two_surfaces.log"
@@ -81,15 +84,6 @@ def test_fifo_as_dbc(tmp_path: Path, fifo: Path) -> None:
     assert "is a FIFO, not a regular file" in err[0]
 
 
-@pytest.mark.parametrize("command", ["replay", "estimate"])
-def test_fifo_as_state(fifo: Path, command: str) -> None:
-    args = ([DRIVE, "--no-progress"] if command == "replay" else [SAMPLES])
-    rc, err, _, _, secs = measured(command, *args, "--config", CONFIG, "--state", fifo,
-                                   timeout=60)
-    assert rc == 65 and secs < 2
-    _one_line(err, fifo, "calibration state is a FIFO, not a regular file")
-
-
 def test_fifo_as_truth(fifo: Path) -> None:
     rc, err, _, _, secs = measured("replay", DRIVE, "--config", CONFIG, "--no-progress",
                                    "--truth", fifo, timeout=60)
@@ -101,13 +95,18 @@ def test_fifo_as_truth(fifo: Path) -> None:
 # -- endless and huge inputs: bounded -------------------------------------------------------
 
 @pytest.mark.parametrize("command", ["replay", "estimate"])
-def test_dev_zero_as_state(command: str, estimate_rss: int) -> None:
-    """``--state /dev/zero`` is refused unread (it grew memory at 0.6 GB/s)."""
+@pytest.mark.parametrize(("state", "kind"), [("fifo", "a FIFO"),
+                                             ("/dev/zero", "a character device")])
+def test_fifo_or_dev_zero_as_state(fifo: Path, estimate_rss: int, command: str, state: str,
+                                   kind: str) -> None:
+    """``--state`` a FIFO or ``/dev/zero`` is refused unopened (an old version grew memory at
+    0.6 GB/s on /dev/zero)."""
+    path = fifo if state == "fifo" else Path(state)
     args = ([DRIVE, "--no-progress"] if command == "replay" else [SAMPLES])
-    rc, err, _, rss, secs = measured(command, *args, "--config", CONFIG, "--state",
-                                     "/dev/zero", timeout=60)
+    rc, err, _, rss, secs = measured(command, *args, "--config", CONFIG, "--state", path,
+                                     timeout=60)
     assert rc == 65 and secs < 2 and rss < estimate_rss + 32 * 1024
-    _one_line(err, Path("/dev/zero"), "calibration state is a character device")
+    _one_line(err, path, f"calibration state is {kind}, not a regular file")
 
 
 @pytest.mark.parametrize("device", ["/dev/zero", "/dev/urandom"])
@@ -240,3 +239,14 @@ def test_read_input_of_a_file_growing_past_its_size(tmp_path: Path) -> None:
     assert b"Name:" in read_input(proc_file, 1 << 20, "a status file")
     with pytest.raises(InputFileError, match="too large"):
         read_input(proc_file, 10, "a status file")
+
+
+def test_velocity_log_problems_are_counted_not_kept(tmp_path: Path) -> None:
+    """``design-filter --from-log`` kept every unreadable line of its logs (like ``estimate``):
+    now the first 1,000, all counted."""
+    log = tmp_path / "bad.log"
+    log.write_text(DRIVE.read_text() + "(1040.5) can0 0B0#ZZ\n" * (MAX_PROBLEMS_KEPT + 500))
+    series = read_velocity_series([log], load_config(CONFIG), CONFIG)
+    assert series.problem_count == MAX_PROBLEMS_KEPT + 500
+    assert len(series.problems) == MAX_PROBLEMS_KEPT
+    assert series.problems[0].location == "line 6001"

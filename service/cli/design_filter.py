@@ -159,8 +159,8 @@ def _run_from_log(args: argparse.Namespace) -> OFDDesign:
     series = read_velocity_series(args.from_log, config, config_path)
     for problem in series.problems[:MAX_PROBLEMS_PRINTED]:
         print(f"roadfriction: {problem}: skipped", file=sys.stderr)
-    if len(series.problems) > MAX_PROBLEMS_PRINTED:
-        hidden = len(series.problems) - MAX_PROBLEMS_PRINTED
+    if series.problem_count > MAX_PROBLEMS_PRINTED:
+        hidden = series.problem_count - MAX_PROBLEMS_PRINTED
         print(f"roadfriction: … {hidden:,} more unreadable lines", file=sys.stderr)
 
     runs = resample_uniform(series.t, series.v, period, max_gap)

@@ -626,13 +626,18 @@ class _FilteredLines(_Lines):
             can_id = line[s + 1 : h]
             if cflt is None and can_id in tokens:
                 return line  # a mapped ID's usual spelling: passing is always safe
-            first = line.find(" ", 0, s)
-            if 0 < first < s - 1 and line.find(" ", first + 1, s) < 0 and (
-                    line[:h].isprintable()):
-                # "(time) channel id#…" with two single spaces and no other blank (a tab, a
-                # Unicode space: not printable) before the first '#': python-can's second
-                # field and ID text are exactly these
-                channel = line[first + 1 : s]
+            head = line[:h]
+            # "(time) channel id#…" with two single spaces and no other blank (a tab, a
+            # Unicode space: not printable) before the first '#': python-can's second field
+            # and ID text are exactly these
+            plain = (head.count(" ") == 2 and head[0] != " " and line[s - 1] != " "
+                     and head.isprintable())
+            if cflt is None and plain and decisions.get(can_id) is False:
+                flt.skipped += 1  # the common case of a full bus: an unmapped ID again
+                flt._last_line = line
+                continue
+            if plain:
+                channel = line[head.find(" ") + 1 : s]
                 hashes = "#"
             else:
                 fields = line.split()  # as python-can splits it, then its shape check

@@ -25,6 +25,8 @@ from service.config import WHEELS, Config
 from service.core.noise import BoolArray, FloatArray, IntArray
 from service.io.can_log import IdFilter, LogProblem, read_log
 
+MAX_PROBLEMS_KEPT = 1000
+"""Skipped pieces of the logs kept with their reason; the rest are counted."""
 BRAKE_PRESSURE_BAR = 1.0
 """Without a brake switch, a mapped brake pressure above this means braking."""
 
@@ -55,6 +57,8 @@ class VelocitySeries:
     frames: int
     stats: DecodeStats
     problems: list[LogProblem] = field(default_factory=list)
+    """The first :data:`MAX_PROBLEMS_KEPT` skipped pieces of the logs (all are counted)."""
+    problem_count: int = 0
 
 
 def read_velocity_series(
@@ -109,10 +113,18 @@ def read_velocity_series(
     sv: list[float] = []
     sb: list[bool] = []
     problems: list[LogProblem] = []
+    problem_count = 0
+
+    def on_problem(problem: LogProblem) -> None:
+        nonlocal problem_count
+        problem_count += 1  # kept only so many: a log of bad lines must not fill memory
+        if len(problems) < MAX_PROBLEMS_KEPT:
+            problems.append(problem)
+
     frames = 0
     flt = IdFilter(mapping.messages)
     for path in paths:
-        for msg in read_log(path, problems.append, flt):
+        for msg in read_log(path, on_problem, flt):
             frames += 1
             if msg.is_error_frame:
                 continue
@@ -157,4 +169,5 @@ def read_velocity_series(
         frames=frames,
         stats=decoder.stats,
         problems=problems,
+        problem_count=problem_count,
     )
