@@ -15,8 +15,6 @@ import gzip
 import json
 import os
 import shutil
-import subprocess
-import sys
 import threading
 import time
 import zlib
@@ -27,6 +25,8 @@ import can
 import pytest
 
 from conftest import REPO
+from measured import baseline_rss as replay_baseline_rss
+from measured import measured
 from service.cli import main
 from synthetic_can import write_log
 
@@ -203,18 +203,20 @@ def test_garbage_lines_are_reported_and_change_nothing(
     log.write_bytes(b"\n".join(lines))
     rc, err, out = _replay(capsys, log, "--events", tmp_path / "ev.jsonl", "--json")
     assert rc == 0
-    # "(nan) can0 0B0#" is a frame to python-can (dropped: bad_timestamp); the ID filter
-    # (as the daemon's kernel filter) passes only mapped IDs, so "XYZ#00" is counted as an
-    # unmapped frame, not parsed; with --no-filter it is a bad line too.
-    assert len(err) == 5, err
+    # "(nan) can0 0B0#" is a frame to python-can (dropped: bad_timestamp). "XYZ#00" is not an
+    # ID python-can reads, so the ID filter leaves the line to python-can, which rejects it:
+    # a bad line with the filter as without (the filter used to count it as an unmapped
+    # frame, silently).
+    assert len(err) == 6, err
     assert all(e.startswith(f"roadfriction: {log}:line ") and e.endswith(": skipped")
                for e in err)
+    assert "'(1000.5) can0 XYZ#00'" in err[2]
     summary = json.loads(out)
-    assert summary["log_problems"] == 5 and summary["dropped"] == {"bad_timestamp": 1}
-    assert summary["ignored_unmapped"] == 1
+    assert summary["log_problems"] == 6 and summary["dropped"] == {"bad_timestamp": 1}
+    assert summary["ignored_unmapped"] == 0
     assert _events(tmp_path / "ev.jsonl") == clean[0]
-    rc, err, out = _replay(capsys, log, "--json", "--no-filter")
-    assert rc == 0 and len(err) == 6 and "'(1000.5) can0 XYZ#00'" in err[2]
+    rc, no_filter, out = _replay(capsys, log, "--json", "--no-filter")
+    assert rc == 0 and no_filter == err
 
 
 def _written(suffix: str) -> Callable[[Path], bytes]:
@@ -314,9 +316,9 @@ def test_directory_and_missing_file(tmp_path: Path, capsys: pytest.CaptureFixtur
     folder = tmp_path / "logs.log"
     folder.mkdir()
     rc, err, _ = _replay(capsys, folder)
-    assert rc == 65 and "cannot open (Is a directory)" in _one_line_naming(err, folder)
+    assert rc == 65 and "is a directory, not a regular file" in _one_line_naming(err, folder)
     rc, err, _ = _replay(capsys, tmp_path / "absent.log")
-    assert rc == 65 and "No such file" in _one_line_naming(err, tmp_path / "absent.log")
+    assert rc == 65 and "no such file" in _one_line_naming(err, tmp_path / "absent.log")
 
 
 def test_a_fifo_is_streamed(tmp_path: Path, capsys: pytest.CaptureFixture[str],
@@ -401,33 +403,13 @@ def test_usage_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
 
 # -- huge files: bounded memory, measured in a subprocess ---------------------------------------
 
-_MEASURE = """
-import resource, sys, time
-from service.cli import main
-t = time.perf_counter()
-rc = main(sys.argv[1:])
-print(f"MEASURED {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss} "
-      f"{time.perf_counter() - t:.3f}", file=sys.stderr)
-sys.exit(rc)
-"""
-
-
-def _measured(*args: str | Path) -> tuple[int, list[str], str, int, float]:
-    """(exit code, stderr lines, stdout, peak RSS in kB, seconds inside main)."""
-    proc = subprocess.run([sys.executable, "-c", _MEASURE, *map(str, args)],
-                          capture_output=True, text=True, cwd=REPO, timeout=600)
-    assert "Traceback" not in proc.stderr, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    _, rss, secs = lines[-1].split()
-    return proc.returncode, lines[:-1], proc.stdout, int(rss), float(secs)
+_measured = measured
 
 
 @pytest.fixture(scope="module")
 def baseline_rss() -> int:
     """Peak RSS of replaying the 250 kB example log (imports included)."""
-    rc, _, _, rss, _ = _measured("replay", DRIVE, "--config", CONFIG, "--no-progress")
-    assert rc == 0
-    return rss
+    return replay_baseline_rss(CONFIG)
 
 
 def test_three_gigabyte_sparse_log(tmp_path: Path, baseline_rss: int) -> None:
@@ -585,15 +567,31 @@ def test_billion_laughs_is_bounded_in_a_subprocess(tmp_path: Path, baseline_rss:
 @pytest.mark.parametrize("path", ["/dev/zero", "/dev/urandom"])
 def test_endless_config_and_dbc(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                 path: str) -> None:
-    """A config or a DBC named /dev/zero is refused after a bounded read."""
+    """A config or a DBC named /dev/zero is refused unread (it was read until memory ran
+    out, then after a bounded read); a regular file over the cap is refused by its size."""
     if not Path(path).exists():
         pytest.skip(f"no {path}")
     rc, err, _ = _cli(capsys, "check-config", path)
-    assert rc == 78 and "too large" in _one_line_naming(err, path)
+    assert rc == 78 and "is a character device, not a regular file" in _one_line_naming(
+        err, path)
     cfg = tmp_path / "c.yaml"
     cfg.write_text(f"can:\n  dbc: {path}\n")
     rc, err, _ = _cli(capsys, "check-config", cfg)
-    assert rc == 78 and "too large for a DBC file" in _one_line_naming(err, path)
+    line = _one_line_naming(err, path)
+    assert rc == 78 and "can.dbc: cannot read DBC" in line and "character device" in line
+    big = tmp_path / "big.yaml"
+    with big.open("wb") as f:
+        f.truncate(2 << 20)
+    rc, err, _ = _cli(capsys, "check-config", big)
+    assert rc == 78 and "too large for a configuration file (over 1 MiB)" in _one_line_naming(
+        err, big)
+    big_dbc = tmp_path / "big.dbc"
+    with big_dbc.open("wb") as f:
+        f.truncate(65 << 20)
+    cfg.write_text(f"can:\n  dbc: {big_dbc}\n")
+    rc, err, _ = _cli(capsys, "check-config", cfg)
+    assert rc == 78 and "too large for a DBC file (over 64 MiB)" in _one_line_naming(
+        err, big_dbc)
 
 
 def test_utf8_dbc_with_bytes_windows_1252_lacks(tmp_path: Path,
@@ -626,7 +624,7 @@ def test_missing_config_and_directory_exit_78_everywhere(tmp_path: Path,
     """Consistent: a missing or unreadable config is a configuration error (78) for every
     command, not a usage error (2); a missing *log* is bad input (65)."""
     for path, expected in [(tmp_path / "absent.yaml", "no such file"),
-                           (tmp_path, "cannot read: Is a directory")]:
+                           (tmp_path, "is a directory, not a regular file")]:
         for args in (["check-config", path], ["replay", DRIVE, "--config", path,
                                               "--no-progress"],
                      ["estimate", REPO / "examples" / "two_surfaces.csv", "--config", path]):

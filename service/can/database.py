@@ -29,6 +29,7 @@ import cantools
 import cantools.database
 
 from service.errors import ConfigError
+from service.io.input_file import InputFileError, read_input
 
 PROJECT_DBC = Path(__file__).resolve().parent.parent / "data" / "roadfriction.dbc"
 """The project's own DBC (inputs and the ``RoadFriction`` frame), shipped with the package."""
@@ -148,16 +149,11 @@ def read_dbc_bytes(path: Path, field: str = "can.dbc") -> bytes:
     Raises:
         ConfigError: it cannot be read, or it is larger.
     """
-    try:
-        with path.open("rb") as fh:
-            raw = fh.read(MAX_DBC_BYTES + 1)  # bounded: a DBC named /dev/zero, say
-    except OSError as exc:
-        raise ConfigError([f"{field}: cannot read DBC {path}: {exc.strerror or exc}"]) from None
-    if len(raw) > MAX_DBC_BYTES:
-        raise ConfigError([f"{field}: {path} is too large for a DBC file (over "
-                           f"{MAX_DBC_BYTES / 1024**2:g} MiB: parsing it would take more "
-                           "memory and time than the service has)"])
-    return raw
+    try:  # a regular file only (a FIFO would block, /dev/zero never end), bounded
+        return read_input(path, MAX_DBC_BYTES, "a DBC file (parsing a larger one would take "
+                          "more memory and time than the service has)")
+    except InputFileError as exc:
+        raise ConfigError([f"{field}: cannot read DBC {exc}"]) from None
 
 
 def load_dbc(path: Path, field: str = "can.dbc") -> LoadedDatabase:

@@ -205,8 +205,8 @@ def _run_from_log(args: argparse.Namespace) -> OFDDesign:
     series = read_velocity_series(args.from_log, config, config_file)
     for problem in series.problems[:MAX_PROBLEMS_PRINTED]:
         print(f"roadfriction: {problem}: skipped", file=sys.stderr)
-    if len(series.problems) > MAX_PROBLEMS_PRINTED:
-        hidden = len(series.problems) - MAX_PROBLEMS_PRINTED
+    if series.problem_count > MAX_PROBLEMS_PRINTED:
+        hidden = series.problem_count - MAX_PROBLEMS_PRINTED
         print(f"roadfriction: … {hidden:,} more unreadable lines", file=sys.stderr)
     nothing = nothing_estimated(series.frames, series.stats,
                                 build_input_mapping(config, config_file), config_file,

@@ -50,7 +50,7 @@ from typing import Any, BinaryIO, Final, TextIO, cast
 import can
 import can.io.mf4
 from can.io.asc import ASCReader, ASCWriter
-from can.io.blf import FILE_HEADER_SIZE, BLFParseError, BLFReader
+from can.io.blf import BLFParseError, BLFReader
 from can.io.canutils import CanutilsLogReader, CanutilsLogWriter
 from can.io.csv import CSVReader, CSVWriter
 from can.io.generic import MessageWriter, TextIOMessageReader, TextIOMessageWriter
@@ -58,6 +58,13 @@ from can.io.mf4 import MF4Reader
 from can.io.trc import TRCReader, TRCWriter
 
 from service.errors import InputDataError, OutputError, UsageError
+from service.io.blf_objects import BlfDamage, BlfObjects, NotBlf, RefusedObject
+from service.io.input_file import (
+    MAX_LINE_BYTES,
+    InputFileError,
+    open_input,
+    skip_rest_of_line,
+)
 
 __all__ = [
     "MAX_LINE_BYTES",
@@ -77,17 +84,12 @@ READ_SUFFIXES: Final[tuple[str, ...]] = (".log", ".asc", ".blf", ".trc", ".csv",
 """Suffixes :func:`read_log` reads (python-can's readers minus ``.db``); all but ``.mf4`` also
 with ``.gz`` appended."""
 
-MAX_LINE_BYTES: Final = 65536
-"""A text line longer than this (without its newline) is one unreadable line."""
 
 _PROBATION_LINES: Final = 20
 """This many unreadable non-empty lines before any message: the file is not a log at all."""
 
 _QUOTE_CHARS: Final = 60
-_SKIP_CHUNK: Final = 1 << 16
 _BUFFER_BYTES: Final = 1 << 16
-_MAX_BLF_READ: Final = 64 << 20
-"""BLF log containers hold about 128 kB; a size field asking for more than this is corrupt."""
 
 _MF4_EXTRA: Final = "reading .mf4 needs the optional extra: pip install 'roadfriction[mf4]'"
 
@@ -119,13 +121,15 @@ class IdFilter:
     filter in front of the daemon: ``replay`` sees exactly what the daemon would.
 
     For candump ``.log`` files the test runs on the raw line, before python-can parses it (most
-    of a full bus is skipped unparsed); for the other formats after parsing. The first message
+    of a full bus is skipped unparsed), by python-can's own rules for the ID text, so that it
+    drops exactly the lines python-can would read as unmapped frames; for the other formats
+    after parsing. The first message
     of a file always passes (it anchors the output cycle of ``replay``; with a
     :class:`ChannelFilter`, the first message on its channel). ``skipped`` counts
     the frames left out and ``last_t`` is the latest timestamp among them.
     """
 
-    __slots__ = ("_last_line", "_last_t", "ids", "skipped", "tokens")
+    __slots__ = ("_last_line", "_last_t", "decisions", "ids", "skipped", "tokens")
 
     def __init__(self, ids: Iterable[tuple[int, bool]]) -> None:
         self.ids = frozenset(ids)
@@ -134,6 +138,9 @@ class IdFilter:
             text = f"{can_id:08X}" if extended else f"{can_id:03X}"
             tokens.update((text, text.lower()))
         self.tokens = frozenset(tokens)
+        """The usual spellings of the mapped IDs (candump's): a line with one passes at once."""
+        self.decisions: dict[str, bool] = {}
+        """Per ID text of a candump line: does it pass (see ``_FilteredLines``)."""
         self.skipped = 0
         self._last_t: float | None = None
         self._last_line: str | None = None
@@ -280,14 +287,16 @@ def read_log(
         )
     if suffix == ".mf4" and not _have_asammdf():
         raise UsageError(_MF4_EXTRA)
-    try:
-        raw = open(path, "rb", buffering=_BUFFER_BYTES)  # noqa: SIM115 - closed by the generator
-    except OSError as exc:
-        raise InputDataError(f"{name}: cannot open ({exc.strerror or exc})") from None
+    try:  # a FIFO or a character device is a stream of log lines (a live recording)
+        raw = open_input(path, streams=True, buffering=_BUFFER_BYTES)
+    except InputFileError as exc:
+        raise InputDataError(str(exc)) from None
     report = on_problem if on_problem is not None else _warn
     stream: BinaryIO = raw
+    counted = _Counted(raw)
+    file_bytes: Callable[[], int] = counted.total
     if gz:
-        gzip_file = gzip.GzipFile(fileobj=raw, mode="rb")
+        gzip_file = gzip.GzipFile(fileobj=cast("BinaryIO", counted), mode="rb")
         stream = cast("BinaryIO", io.BufferedReader(_GzipRaw(gzip_file, raw), _BUFFER_BYTES))
     messages: Iterator[can.Message]
     if suffix in _TEXT_READERS:
@@ -298,7 +307,9 @@ def read_log(
             session.channel_filter = channel_filter
         messages = session.messages()
     elif suffix == ".blf":
-        messages = _read_blf(name, stream, report, gz)
+        if not gz:
+            stream = cast("BinaryIO", counted)
+        messages = _read_blf(name, stream, report, gz, file_bytes)
     else:
         with raw:
             empty = os.fstat(raw.fileno()).st_size == 0
@@ -441,6 +452,29 @@ class _Escape(Exception):
         self.inner = inner
 
 
+class _Counted:
+    """A file read through ``read``, counting the bytes (what a ``.blf.gz`` holds on disk,
+    for the BLF inflation bound)."""
+
+    __slots__ = ("_file", "_total")
+
+    def __init__(self, file: BinaryIO) -> None:
+        self._file = file
+        self._total = 0
+
+    def read(self, size: int = -1) -> bytes:
+        data = self._file.read(size)
+        self._total += len(data)
+        return data
+
+    def total(self) -> int:
+        """Bytes read so far."""
+        return self._total
+
+    def close(self) -> None:
+        self._file.close()
+
+
 class _GzipRaw(io.RawIOBase):
     """Raw stream over a GzipFile using ``read1``: a corrupt or truncated gzip stream raises
     only after every byte before the damage was delivered (``GzipFile.read`` loses its buffer)."""
@@ -552,13 +586,28 @@ class _ProbationLines(_Lines):
 _ODD_HEX: Final = "odd number of data digits (a line cut short?)"
 """python-can reads ``0B0#DC1CDC1`` as 4 bytes, the last one from a single digit (0x01)."""
 
-_ERROR_FLAG_DIGITS = frozenset("2367abefABEF")  # first hex digit of an ID with CAN_ERR_FLAG
+CAN_ERR_FLAG: Final = 0x20000000
+"""``linux/can.h``: the ID of an error frame has this bit (candump prints it: ``20000040#…``)."""
+CAN_ERR_MASK: Final = 0x1FFFFFFF
+CAN_EFF_FLAG: Final = 0x80000000
+CAN_SFF_MASK: Final = 0x7FF
+_MAX_DECISIONS: Final = 1 << 16
+"""ID spellings whose verdict the raw-line filter remembers (a bus has a few hundred IDs)."""
 
 
 class _FilteredLines(_Lines):
-    """:class:`_Lines` that drops candump lines of IDs outside the session's
-    :class:`IdFilter` before python-can parses them (error frames always pass), and, with a
-    :class:`ChannelFilter`, lines of other channels."""
+    """:class:`_Lines` that drops candump lines python-can would read as a frame of an ID
+    outside the session's :class:`IdFilter`, before python-can parses them, and, with a
+    :class:`ChannelFilter`, lines of other channels.
+
+    Dropped is only what python-can itself would read so: the line splits into the fields its
+    reader unpacks (``(time) channel id#data [R|T]``, any blanks), and ``int(id, 16)`` with
+    ``len(id) > 3`` as "extended" (python-can's rules) names an unmapped data frame; ``B0``,
+    ``0b0``, ``0B0``, ``000000B0`` (extended), ``800000B0`` are each judged as python-can reads
+    them. Every error frame (``CAN_ERR_FLAG`` in the ID), every line whose ID python-can would
+    not read, and every line of another shape passes, for python-can to parse or report.
+    The canonical spelling of a mapped ID (``0B0``, ``0b0``) passes without splitting the line.
+    """
 
     __slots__ = ()
 
@@ -566,50 +615,107 @@ class _FilteredLines(_Lines):
         session = self._session
         flt = session.id_filter
         assert flt is not None
-        if session.channel_filter is not None:
-            return self._next_on_channel(flt, session.channel_filter)
+        cflt = session.channel_filter
         tokens = flt.tokens
-        while True:
-            line = _Lines.__next__(self)
-            h = line.find("#")
-            if h > 0:
-                token = line[line.rfind(" ", 0, h) + 1 : h]
-                if token not in tokens and (len(token) != 8 or token[0] not in
-                                            _ERROR_FLAG_DIGITS):
-                    flt.skipped += 1
-                    flt._last_line = line
-                    continue
-            return line
-
-    def _next_on_channel(self, flt: IdFilter, cflt: ChannelFilter) -> str:
-        """:meth:`__next__` with a channel filter: ``(time) channel id#data [T|R]`` lines of
-        another channel are dropped; on the channel, the ID filter applies once a first frame
-        of the channel has passed (it anchors the output grid, filter or not). A line of any
-        other shape is left to python-can (and to :func:`_on_channel` after it)."""
-        tokens = flt.tokens
-        want = cflt.channel
+        decisions = flt.decisions
+        ids = flt.ids
         while True:
             line = _Lines.__next__(self)
             h = line.find("#")
             if h <= 0:
                 return line
-            fields = line[:h].split()
-            if len(fields) != 3:
-                return line
-            name = fields[1]
-            if name != want:
-                name = channel_name(name)
-                if name != want:
-                    cflt.skip(name)
-                    continue
-            if not cflt.passed:
-                return line
-            token = fields[2]
-            if token not in tokens and (len(token) != 8 or token[0] not in _ERROR_FLAG_DIGITS):
-                flt.skipped += 1
+            s = line.rfind(" ", 0, h)
+            can_id = line[s + 1 : h]
+            if cflt is None and can_id in tokens:
+                return line  # a mapped ID's usual spelling: passing is always safe
+            head = line[:h]
+            # "(time) channel id#…" with two single spaces and no other blank (a tab, a
+            # Unicode space: not printable) before the first '#': python-can's second field
+            # and ID text are exactly these
+            plain = (head.count(" ") == 2 and head[0] != " " and line[s - 1] != " "
+                     and head.isprintable())
+            if cflt is None and plain and decisions.get(can_id) is False:
+                flt.skipped += 1  # the common case of a full bus: an unmapped ID again
                 flt._last_line = line
                 continue
-            return line
+            if plain:
+                channel = line[head.find(" ") + 1 : s]
+                hashes = "#"
+            else:
+                fields = line.split()  # as python-can splits it, then its shape check
+                count = len(fields)
+                if count != 3 and not (count == 4 and line.rstrip()[-2:].lower() in (" r",
+                                                                                      " t")):
+                    return line  # python-can fails on it: let it report the line
+                channel = fields[1]
+                can_id, hashes, _ = fields[2].partition("#")
+            if cflt is not None:
+                if channel != cflt.channel:
+                    channel = channel_name(channel)
+                    if channel != cflt.channel:
+                        cflt.skip(channel)
+                        continue
+                if not cflt.passed:
+                    return line  # the channel's first frame anchors the output grid
+            keep = decisions.get(can_id)
+            if keep is None:
+                keep = _keeps(can_id, hashes, ids)
+                if len(decisions) < _MAX_DECISIONS:
+                    decisions[can_id] = keep
+            if keep:
+                return line
+            flt.skipped += 1
+            flt._last_line = line
+
+
+def _keeps(can_id: str, hashes: str, ids: frozenset[tuple[int, bool]]) -> bool:
+    """Whether python-can would read the ID text ``can_id`` of a candump frame as an error
+    frame or a mapped ID, or fail on it (then it must see the line to report it)."""
+    if not hashes:
+        return True  # no '#': python-can fails on the line
+    try:
+        value = int(can_id, 16)  # exactly python-can's conversion (0x, _, Unicode digits...)
+    except ValueError:
+        return True
+    return bool(value & CAN_ERR_FLAG) or (value & CAN_ERR_MASK, len(can_id) > 3) in ids
+
+
+def _with_error_class(message: can.Message, line: str) -> can.Message:
+    """A candump frame whose ID has ``CAN_ERR_FLAG`` as the daemon's socket delivers it: an
+    error frame whose ``arbitration_id`` holds the error class bits (bus-off 0x40, controller
+    0x04, ...) and whose data holds the details (``data[1]``: error-passive, warning), masked
+    as python-can's SocketCAN interface masks the kernel's ``can_id``.
+
+    python-can's candump reader makes an error frame only when the bus-error bit 0x80 is set,
+    and then drops the class, the data and the channel; any other error frame (a bus-off
+    ``20000040#…``, an error-passive ``20000004#0010…``) it reads as an extended data frame of
+    ID 0x40 or 0x04. The line is read again by python-can with the flag cleared (so that data,
+    direction and channel are parsed by its rules), and the error frame built from that.
+    ``20000080#`` without data is what python-can's own writer makes of *every* error frame
+    (candump writes 8 data bytes): its class is unknown, so it stays an error frame without
+    details, as in the formats that keep no class (ASC, BLF). ``message`` is returned as it is
+    when the line is not an error frame."""
+    fields = line.split()
+    can_id, _, rest = fields[2].partition("#")
+    value = int(can_id, 16)
+    if not value & CAN_ERR_FLAG:
+        return message
+    if message.is_error_frame:
+        fields[2] = f"{value & CAN_ERR_MASK:08X}#{rest}"
+        message = next(iter(CanutilsLogReader(io.StringIO(" ".join(fields)))))
+        if not rest:
+            value = 0  # python-can's writer: no class, no details
+    extended = bool(value & CAN_EFF_FLAG)
+    return can.Message(
+        timestamp=message.timestamp,
+        arbitration_id=value & (CAN_ERR_MASK if extended else CAN_SFF_MASK),
+        is_extended_id=extended,
+        is_error_frame=True,
+        is_rx=message.is_rx,
+        dlc=message.dlc,
+        data=message.data,
+        channel=message.channel,
+    )
 
 
 class _AfterDummy:
@@ -674,11 +780,14 @@ class _TextSession:
     def messages(self) -> Iterator[can.Message]:
         """The reader's messages; bad lines reported, the reader restarted after each."""
         candump = isinstance(self.reader, CanutilsLogReader)
+        lines = self.lines
         try:
             generator = iter(self.reader)
             while self.probation:
                 try:
                     message = next(generator)
+                    if candump and (message.is_extended_id or message.is_error_frame):
+                        message = _with_error_class(message, self.lines.line)
                     if candump and message.dlc != len(message.data) and not (
                             message.is_remote_frame):
                         raise ValueError(_ODD_HEX)
@@ -696,9 +805,12 @@ class _TextSession:
             while True:
                 try:
                     for message in generator:
-                        if candump and message.dlc != len(message.data) and not (
-                                message.is_remote_frame):
-                            raise ValueError(_ODD_HEX)  # reported and skipped like any bad line
+                        if candump:
+                            if message.is_extended_id or message.is_error_frame:
+                                message = _with_error_class(message, lines.line)
+                            if message.dlc != len(message.data) and not (
+                                    message.is_remote_frame):
+                                raise ValueError(_ODD_HEX)  # reported, skipped: a bad line
                         yield message
                     return
                 except _Escape as escape:
@@ -799,22 +911,10 @@ class _TextSession:
                 )
             raise _Escape(LogFormatError(f"{self.name}: not {self.a_fmt} log ({detail})"))
         try:
-            self._skip_rest_of_line()
+            skip_rest_of_line(cast("io.BufferedReader", self.stream))
         except Exception as exc:
             raise _Escape(self.stream_failed(exc)) from exc
         self.source_problem(reason)
-
-    def _skip_rest_of_line(self) -> None:
-        stream = cast("io.BufferedReader", self.stream)
-        while True:
-            chunk = stream.peek(_SKIP_CHUNK)
-            if not chunk:
-                return
-            end = chunk.find(b"\n", 0, _SKIP_CHUNK)
-            if end >= 0:
-                stream.read(end + 1)
-                return
-            stream.read(min(len(chunk), _SKIP_CHUNK))
 
     def stream_failed(self, exc: BaseException) -> BaseException:
         """Reading the file itself failed: report where, return the error to raise."""
@@ -890,42 +990,29 @@ class _TextSession:
 # binary formats
 
 
-class _BlfSource:
-    """The file handed to BLFReader: refuses absurd reads, remembers offsets for locations."""
-
-    __slots__ = ("_read", "pos", "start")
-
-    def __init__(self, stream: BinaryIO) -> None:
-        self._read = stream.read
-        self.pos = 0
-        self.start = 0
-
-    def read(self, size: int = -1) -> bytes:
-        if size < 0 or size > _MAX_BLF_READ:
-            raise BLFParseError(f"corrupt size field (asks to read {size} bytes)")
-        data = self._read(size)
-        self.start = self.pos
-        self.pos += len(data)
-        return data
-
-    def close(self) -> None:
-        """Nothing to close: :func:`_read_blf` owns the file."""
-
-
 def _read_blf(
-    name: str, stream: BinaryIO, report: ProblemHandler, gz: bool
+    name: str, stream: BinaryIO, report: ProblemHandler, gz: bool,
+    file_bytes: Callable[[], int],
 ) -> Iterator[can.Message]:
+    """python-can's BLFReader over :class:`~service.io.blf_objects.BlfObjects`: every size
+    checked, inflation bounded, refused objects reported (``byte N``: where in the file, after
+    gzip is undone for a ``.blf.gz``)."""
     where = " (uncompressed)" if gz else ""
-    source = _BlfSource(stream)
+
+    def refused(obj: RefusedObject) -> None:
+        report(LogProblem(name, f"byte {obj.offset}{where}", obj.reason))
+
+    source = BlfObjects(stream, file_bytes, refused)
     count = 0
     try:
         try:
             reader = BLFReader(cast("BinaryIO", source))
-        except (BLFParseError, struct.error) as exc:
+        except NotBlf as exc:
+            raise LogFormatError(f"{name}: not a BLF log ({exc})") from None
+        except struct.error:
             if source.pos == 0:
                 return  # an empty file: no messages
-            detail = "no BLF signature" if isinstance(exc, BLFParseError) else "file too short"
-            raise LogFormatError(f"{name}: not a BLF log ({detail})") from None
+            raise LogFormatError(f"{name}: not a BLF log (file too short)") from None
         except Exception as exc:
             raise LogFormatError(
                 f"{name}: not a readable BLF log: {_stream_reason(exc, gz)}"
@@ -934,23 +1021,19 @@ def _read_blf(
             for count, message in enumerate(reader, 1):  # noqa: B007 - count is used below
                 yield message
         except Exception as exc:
-            if isinstance(exc, struct.error):
-                reason = f"BLF object cut short ({_describe(exc)})"
-            elif isinstance(exc, (BLFParseError, zlib.error)):
-                reason = f"unreadable BLF data ({_describe(exc)})"
+            if isinstance(exc, BlfDamage):
+                location, reason = exc.offset, exc.reason
             else:
-                reason = _stream_reason(exc, gz)
-            problem = LogProblem(name, f"byte {source.start}{where}", reason)
+                location = source.pos
+                if isinstance(exc, struct.error):
+                    reason = f"BLF object cut short ({_describe(exc)})"
+                elif isinstance(exc, (BLFParseError, zlib.error)):
+                    reason = f"unreadable BLF data ({_describe(exc)})"
+                else:
+                    reason = _stream_reason(exc, gz)
+            problem = LogProblem(name, f"byte {location}{where}", reason)
             report(problem)
             raise LogFormatError(f"{problem} (after {count} messages)") from None
-        if reader.file_size > FILE_HEADER_SIZE and source.pos < reader.file_size:
-            problem = LogProblem(
-                name,
-                f"byte {source.pos}{where}",
-                f"file truncated: its header declares {reader.file_size} bytes",
-            )
-            report(problem)
-            raise LogFormatError(f"{problem} (after {count} messages)")
     finally:
         stream.close()
 

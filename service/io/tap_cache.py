@@ -47,6 +47,7 @@ from service.core.ofd import (
     worst_case_mse_lower_bound,
 )
 from service.errors import FilterDesignError
+from service.io.input_file import InputFileError, read_input
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +71,8 @@ the default's taps designed for Δ2 ×2 or ×½ by 0.25 and 0.05, for σ² ×2 b
 PACKAGED_TAPS: Traversable = resources.files("service").joinpath("data/taps.json")
 """The shipped designs (read only, never written at run time)."""
 
+MAX_CACHE_FILE_BYTES = 1 << 20
+"""A cache file holds one design (a few kB); a larger one is refused unread."""
 _LOAD_ERRORS = (OSError, ValueError, KeyError, TypeError, RecursionError)
 
 
@@ -168,13 +171,15 @@ def _read_cache_file(path: Path) -> dict[str, OFDDesign]:
     """The designs of one cache file, if it can be trusted (:func:`_check_trusted`).
 
     The file is checked through the descriptor it is read from (no symlink followed, no wait on
-    a FIFO), so it cannot be swapped between the check and the read.
+    a FIFO), so it cannot be swapped between the check and the read; at most
+    MAX_CACHE_FILE_BYTES are read.
     """
-    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
-    with os.fdopen(fd, "rb") as fh:
-        _check_trusted(os.fstat(fh.fileno()))
-        text = fh.read().decode("utf-8")
-    return _read_designs(text)
+    try:
+        data = read_input(path, MAX_CACHE_FILE_BYTES, "a tap cache file",
+                          follow_symlinks=False, check=_check_trusted)
+    except InputFileError as exc:
+        raise ValueError(exc.detail) from None
+    return _read_designs(data.decode("utf-8"))
 
 
 def _dump_designs(designs: dict[str, OFDDesign]) -> str:
