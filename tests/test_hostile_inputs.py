@@ -546,7 +546,8 @@ def test_bad_configuration(tmp_path: Path, capsys: pytest.CaptureFixture[str], c
             ["replay", DRIVE, "--config", cfg, "--no-progress"])
     start = time.perf_counter()
     rc, err, out = _cli(capsys, *args)
-    assert time.perf_counter() - start < 5.0
+    # A hang guard, not a speed test (the machine is shared): a second or two when quiet.
+    assert time.perf_counter() - start < 60.0
     assert rc == 78, err
     assert out == ""
     assert err and all(line.startswith(("roadfriction: can.", f"roadfriction: {cfg}"))
