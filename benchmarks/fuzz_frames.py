@@ -290,7 +290,8 @@ class Target:
 
 def targets(proc: FrameProcessor) -> list[Target]:
     """The processor's mapped messages, with what a mutation needs to know about each."""
-    db = proc.decoder.mapping.database.db
+    # The pipeline keeps only where its DBC came from: parse it again (as cantools does).
+    db = cantools.database.load_file(str(proc.decoder.mapping.database.path), strict=False)
     out = []
     for (fid, ext), spec in sorted(proc.decoder.mapping.messages.items()):
         msg = db.get_message_by_frame_id(fid)
@@ -298,8 +299,9 @@ def targets(proc: FrameProcessor) -> list[Target]:
         names += [s.layout.name for s in (spec.velocity,) if s is not None]
         if spec.velocity_qualifier is not None:
             names.append(spec.velocity_qualifier[0].name)
-        names += [s.name for s in (spec.brake_switch, spec.brake_pressure, spec.abs_active)
-                  if s is not None]
+        names += [s.name for s in (spec.brake_switch, spec.brake_pressure, spec.abs_active,
+                                    spec.accel_pedal, spec.drive_torque) if s is not None]
+        names += [s.layout.name for s in (spec.acceleration, spec.gnss_speed) if s is not None]
         fix = None
         if spec.checksum is not None:
             cs = spec.checksum
