@@ -1,6 +1,6 @@
 """Speed of the CAN path, against floors measured in the same run.
 
-    python benchmarks/bench_codec.py [--repeats 7] [--json]
+    .venv/bin/python benchmarks/bench_codec.py [--repeats 7] [--json]
 
 1. In memory: decode + estimate + encode (``FrameProcessor.process``, default configuration:
    project DBC, front-left braking, OFD length 40) over a synthetic drive of ``WheelSpeeds``

@@ -1,6 +1,6 @@
 """Speed of the estimator core, against floors measured in the same run.
 
-    python benchmarks/bench_core.py [--repeats 7] [--json]
+    .venv/bin/python benchmarks/bench_core.py [--repeats 7] [--json]
 
 Per-sample cost of ``FrictionEstimator.update`` (four wheels, OFD length 40) for one and two
 braked wheels, on a synthetic drive of crescendo brakes; floors: a bare Python loop passing the

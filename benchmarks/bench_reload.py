@@ -1,7 +1,7 @@
 """Large DBC files: what parsing one costs, and what a reload with one does to publishing.
 
-    PYTHONPATH=$PWD python benchmarks/bench_reload.py --cost [--size MiB] [--dbc FILE ...]
-    PYTHONPATH=$PWD python benchmarks/bench_reload.py --gap [--messages N]
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_reload.py --cost [--size MiB] [--dbc FILE ...]
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_reload.py --gap [--messages N]
 
 (``PYTHONPATH`` names the code measured: the daemon runs the ``service`` this imports.)
 

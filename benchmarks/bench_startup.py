@@ -1,6 +1,6 @@
 """Start-up: ``python -m service run`` from ``Popen`` to ``READY=1``, against the interpreter.
 
-    python benchmarks/bench_startup.py [--runs 15] [--interface virtual|socketcan]
+    .venv/bin/python benchmarks/bench_startup.py [--runs 15] [--interface virtual|socketcan]
 
 The daemon is started as systemd starts it (``run --config``, a test ``NOTIFY_SOCKET``, a
 watchdog), with cached taps and a saved calibration state (the second start onwards: the

@@ -1,6 +1,7 @@
 """Frame fuzzing of the decode → estimate → encode path, the long run.
 
-    python benchmarks/fuzz_frames.py --frames 1000000 [--seed S] [--config NAME ...] [--json]
+    .venv/bin/python benchmarks/fuzz_frames.py --frames 1000000 [--seed S]
+        [--config NAME ...] [--json]
 
 Throws random and damaged frames at :meth:`service.processor.FrameProcessor.process` and random
 clock values at :meth:`~service.processor.FrameProcessor.tick` (as the daemon's loop does),

@@ -1,6 +1,6 @@
 """SIGKILL campaign against the calibration state writer, the long run.
 
-    python benchmarks/kill_state_writes.py --kills 10000 --seed 1 [--dir DIR] [--json]
+    .venv/bin/python benchmarks/kill_state_writes.py --kills 10000 --seed 1 [--dir DIR] [--json]
 
 Why: :func:`service.io.state_file.write_state` promises that a crash at any moment leaves the
 state file holding either the complete previous version or the complete new one. A handful of

@@ -1,6 +1,7 @@
 """Reproduce the thesis's results (Uchanski 2001, chapters 2, 4 and 5) on the simulator.
 
-    python benchmarks/reproduce_thesis.py [--maneuvers 200] [--seed 1] [--out docs/results]
+    .venv/bin/python benchmarks/reproduce_thesis.py [--maneuvers 200] [--seed 1]
+                                          [--out docs/results]
                                           [--quick]
 
 Simulates the thesis's test program (``service.sim``, scenario ``thesis``: dry and soapy
@@ -877,7 +878,7 @@ def parse(argv: Sequence[str] | None) -> Settings:
     n = a.maneuvers if a.maneuvers is not None else (14 if a.quick else 200)
     if n < 14:
         p.error("--maneuvers must be at least 14 (one block of 9 dry and 5 soapy brakes)")
-    parts = ["python benchmarks/reproduce_thesis.py"]
+    parts = [".venv/bin/python benchmarks/reproduce_thesis.py"]
     if a.maneuvers is not None:
         parts.append(f"--maneuvers {a.maneuvers}")
     parts.append(f"--seed {a.seed}")

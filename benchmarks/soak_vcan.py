@@ -1,6 +1,6 @@
 """Soak: the daemon on a real kernel's vcan at the bus ceiling for an hour (or ``--minutes``).
 
-    python benchmarks/soak_vcan.py [--minutes 60] [--rate 8000] [--seed 1]
+    .venv/bin/python benchmarks/soak_vcan.py [--minutes 60] [--rate 8000] [--seed 1]
 
 On the host this simulates the drive (the thesis program, front-left braking, enough brakes to
 fill the time) into a candump log under ``tests/vm/.cache/soak/``, then boots the test VM

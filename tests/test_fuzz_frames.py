@@ -4,8 +4,8 @@ default configuration, the four-wheel one (``VehicleSpeed`` with CRC, counter an
 and the Toyota RAV4 mapping (when ``../shared/data/comma2k19-rav4`` exists).
 
 The invariants and the frame generator live in ``benchmarks/fuzz_frames.py`` (the long run,
-``python benchmarks/fuzz_frames.py --frames 1000000``), so that both check exactly the same
-things; see its docstring for the list. The regression tests at the end pin the defects the
+``.venv/bin/python benchmarks/fuzz_frames.py --frames 1000000``), so that both check exactly
+the same things; see its docstring for the list. The regression tests at the end pin the defects the
 fuzzing found (see ``docs/reliability.md``).
 """
 
