@@ -252,6 +252,15 @@ def test_every_shell_block_is_runnable_or_marked_no_run() -> None:
         assert examples(block), block.where  # output before a command fails inside
 
 
+def test_no_example_pipes_into_head() -> None:
+    """``| head`` closes the pipe while the writer may still write: what the writer then
+    prints (cantools: ``error: [Errno 32] Broken pipe``) depends on timing. ``sed -n 1,Np``
+    reads to the end and shows the same lines."""
+    piped = [f"{e.where}: {e.command}" for b in RUNNABLE for e in examples(b)
+             if re.search(r"\|\s*head\b", e.command)]
+    assert not piped, "\n".join(piped)
+
+
 BARE_PYTHON = re.compile(r"(?<![\w./-])python3?(?= )")
 
 
