@@ -707,9 +707,12 @@ def test_can_filters_toyota() -> None:
     need_rav4()
     path = REPO / "examples" / "toyota_rav4.yaml"
     mapping = build_input_mapping(load_config(path), path)
+    # KINEMATICS (accelerometer), WHEEL_SPEEDS, SPEED, GAS_PEDAL (drive): docs/can.md section 3
     assert mapping.can_filters() == [
+        {"can_id": 0x24, "can_mask": 0x7FF, "extended": False},
         {"can_id": 0xAA, "can_mask": 0x7FF, "extended": False},
         {"can_id": 0xB4, "can_mask": 0x7FF, "extended": False},
+        {"can_id": 0x2C1, "can_mask": 0x7FF, "extended": False},
     ]
     assert not mapping.database.strict and mapping.database.warning
 
