@@ -19,7 +19,13 @@ this module only feeds it and survives its failures:
 * Binary formats cannot resume after damage: the messages before it are yielded, the damage is
   reported as a problem, then :class:`LogFormatError` is raised. A BLF file shorter than its
   header says (python-can stops silently at the cut) and a truncated or corrupt gzip stream are
-  treated the same way.
+  treated the same way. BLF objects are checked before python-can's reader sees them
+  (:mod:`service.io.blf_objects`: sizes, inflation, objects spanning containers); an object
+  it skips is a problem, and reading goes on.
+* Every file is opened by :func:`service.io.input_file.open_input`: a regular file, or a FIFO
+  or character device streaming a log; never a directory, socket or block device.
+* A candump error frame (``CAN_ERR_FLAG`` in the ID) is the frame the daemon's SocketCAN
+  socket delivers: class bits and details kept (python-can's reader keeps neither).
 
 :class:`IdFilter` and :class:`ChannelFilter` let through only what the daemon's kernel filter
 and its one interface would; what they leave out is counted.
