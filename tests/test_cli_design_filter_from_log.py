@@ -110,7 +110,7 @@ def test_usage_errors(args: list[str]) -> None:
 
 def test_missing_log_and_bad_config(tmp_path: Path) -> None:
     proc = cli("design-filter", "--from-log", str(tmp_path / "none.log"))
-    assert proc.returncode == 65 and "cannot open" in proc.stderr
+    assert proc.returncode == 65 and "no such file" in proc.stderr
     proc = cli("design-filter", "--from-log", "x.log", "--config", str(tmp_path / "no.yaml"))
     assert proc.returncode == 78
 
