@@ -288,9 +288,15 @@ class Target:
     fix: Callable[[bytearray], None] | None
 
 
+@functools.cache
+def _vehicle_dbc(path: Path) -> Any:
+    """cantools' reading of a vehicle DBC (the pipeline keeps only what it compiled)."""
+    return cantools.database.load_file(str(path), strict=False)
+
+
 def targets(proc: FrameProcessor) -> list[Target]:
     """The processor's mapped messages, with what a mutation needs to know about each."""
-    db = proc.decoder.mapping.database.db
+    db = _vehicle_dbc(proc.decoder.mapping.database.path)
     out = []
     for (fid, ext), spec in sorted(proc.decoder.mapping.messages.items()):
         msg = db.get_message_by_frame_id(fid)

@@ -70,59 +70,67 @@ class Attack:
     files: dict[str, str] = field(default_factory=dict)
 
 
+def in_vehicle_dbc(expect: str, line: str, *edits: tuple[str, str]) -> Attack:
+    """An attack in the vehicle DBC (``can.dbc: v.dbc``): the project DBC with ``edits``, the
+    problem located at the line containing ``line``."""
+    return Attack("can:\n  dbc: v.dbc\n", expect, ("v.dbc", line), {"v.dbc": dbc(*edits)})
+
+
+def extra_message(head: str) -> tuple[str, str]:
+    """An edit adding the message ``head`` (one 8-bit signal) before the comments."""
+    return ('\nCM_ "roadfriction project',
+            f'\n{head}\n SG_ S : 0|8@1+ (1,0) [0|255] "" ESC\n\nCM_ "roadfriction project')
+
+
+def in_output_dbc(expect: str, line: str, *edits: tuple[str, str]) -> Attack:
+    """An attack in the output DBC (``can.output.dbc: o.dbc``), as :func:`in_vehicle_dbc`."""
+    return Attack("can:\n  output: {dbc: o.dbc}\n", expect, ("o.dbc", line),
+                  {"o.dbc": dbc(*edits)})
+
+
 ATTACKS: dict[str, Attack] = {
     # -- 4. crashed the daemon on SIGHUP (exit 1, traceback) --------------------------------
-    "a sequence as a key": Attack("{[a, b]: 1}\n", "(top level): a key must be a name, not a "
-                                  "sequence", ("c.yaml", "{[a, b]: 1}")),
-    "a mapping as a key": Attack("estimator:\n  vehicle:\n    {a: 1}: 2\n",
-                                 "estimator.vehicle: a key must be a name, not a mapping",
-                                 ("c.yaml", "{a: 1}: 2")),
-    "E2EDataID a string": Attack(
-        "can:\n  output: {dbc: o.dbc}\n", "can.output.data_id: RoadFriction has E2EDataID "
-        "'abc'; an E2E data ID is an integer 0-65535", ("o.dbc", 'BO_ 992 "abc"'),
-        {"o.dbc": dbc(*E2E_AS_STRING, ('BA_ "E2EDataID" BO_ 192 192;',
-                                       'BA_ "E2EDataID" BO_ 192 "192";'),
-                      ('BA_ "E2EDataID" BO_ 208 208;', 'BA_ "E2EDataID" BO_ 208 "208";'),
-                      ('BA_ "E2EDataID" BO_ 992 992;', 'BA_ "E2EDataID" BO_ 992 "abc";'))}),
-    "output signal with factor 0": Attack(
-        "can:\n  output: {dbc: o.dbc}\n", "signal SlipSlope has factor 0",
-        ("o.dbc", "SG_ SlipSlope"),
-        {"o.dbc": dbc(("SlipSlope : 17|9@1+ (0.2,0)", "SlipSlope : 17|9@1+ (0,0)"))}),
-    "wheel signal with factor 0": Attack(
-        "can:\n  dbc: v.dbc\n", "signal WheelSpeedFL has factor 0", ("v.dbc", "SG_ WheelSpeedFL"),
-        {"v.dbc": dbc(("WheelSpeedFL : 0|16@1+ (0.01,0)", "WheelSpeedFL : 0|16@1+ (0,0)"))}),
+    "a sequence as a key": Attack(
+        "{[a, b]: 1}\n", "(top level): a key must be a name, not a sequence",
+        ("c.yaml", "{[a, b]: 1}")),
+    "a mapping as a key": Attack(
+        "estimator:\n  vehicle:\n    {a: 1}: 2\n",
+        "estimator.vehicle: a key must be a name, not a mapping", ("c.yaml", "{a: 1}: 2")),
+    "E2EDataID a string": in_output_dbc(
+        "can.output.data_id: RoadFriction has E2EDataID 'abc'; an E2E data ID is an integer "
+        "0-65535", 'BO_ 992 "abc"', *E2E_AS_STRING,
+        *((f'BA_ "E2EDataID" BO_ {i} {i};', f'BA_ "E2EDataID" BO_ {i} "{i}";')
+          for i in (192, 208)),
+        ('BA_ "E2EDataID" BO_ 992 992;', 'BA_ "E2EDataID" BO_ 992 "abc";')),
+    "output signal with factor 0": in_output_dbc(
+        "signal SlipSlope has factor 0", "SG_ SlipSlope",
+        ("SlipSlope : 17|9@1+ (0.2,0)", "SlipSlope : 17|9@1+ (0,0)")),
+    "wheel signal with factor 0": in_vehicle_dbc(
+        "signal WheelSpeedFL has factor 0", "SG_ WheelSpeedFL",
+        ("WheelSpeedFL : 0|16@1+ (0.01,0)", "WheelSpeedFL : 0|16@1+ (0,0)")),
     # -- 5. accepted, and broke the car -----------------------------------------------------
     "output every microsecond": Attack(
-        "can:\n  output: {cycle_time_s: 1e-6}\n", "can.output.cycle_time_s: Input should be "
-        "greater than or equal to 0.01", ("c.yaml", "cycle_time_s: 1e-6")),
-    "negative GenMsgCycleTime (output)": Attack(
-        "can:\n  output: {dbc: o.dbc}\n", "RoadFriction has GenMsgCycleTime -5 ms; a car's "
-        "message repeats every 10-10000 ms", ("o.dbc", 'BO_ 992 -5'),
-        {"o.dbc": dbc(('BA_ "GenMsgCycleTime" BO_ 992 100;',
-                       'BA_ "GenMsgCycleTime" BO_ 992 -5;'))}),
-    "negative GenMsgCycleTime (input)": Attack(
-        "can:\n  dbc: v.dbc\n", "WheelSpeeds has GenMsgCycleTime -10 ms",
-        ("v.dbc", "BO_ 176 -10"),
-        {"v.dbc": dbc(('BA_ "GenMsgCycleTime" BO_ 176 10;',
-                       'BA_ "GenMsgCycleTime" BO_ 176 -10;'))}),
-    "GenMsgCycleTime a string": Attack(
-        "can:\n  output: {dbc: o.dbc}\n", "RoadFriction has GenMsgCycleTime '100' ms",
-        ("o.dbc", 'BO_ 992 "100"'), {"o.dbc": dbc(*GEN_CYCLE_AS_STRING)}),
+        "can:\n  output: {cycle_time_s: 1e-6}\n",
+        "can.output.cycle_time_s: Input should be greater than or equal to 0.01",
+        ("c.yaml", "cycle_time_s: 1e-6")),
+    "negative GenMsgCycleTime (output)": in_output_dbc(
+        "RoadFriction has GenMsgCycleTime -5 ms; a car's message repeats every 10-10000 ms",
+        "BO_ 992 -5", ('"GenMsgCycleTime" BO_ 992 100;', '"GenMsgCycleTime" BO_ 992 -5;')),
+    "negative GenMsgCycleTime (input)": in_vehicle_dbc(
+        "WheelSpeeds has GenMsgCycleTime -10 ms", "BO_ 176 -10",
+        ('"GenMsgCycleTime" BO_ 176 10;', '"GenMsgCycleTime" BO_ 176 -10;')),
+    "GenMsgCycleTime a string": in_output_dbc(
+        "RoadFriction has GenMsgCycleTime '100' ms", 'BO_ 992 "100"', *GEN_CYCLE_AS_STRING),
     "two messages on one ID": Attack(
         FOUR_WHEEL.replace("can:\n", "can:\n  dbc: v.dbc\n", 1),
         "WheelSpeeds (0xB0) is not the only message of its frame ID or name: VehicleSpeed",
-        ("v.dbc", "BO_ 176 WheelSpeeds"),
-        {"v.dbc": PROJECT_DBC_TEXT.replace(" 192 ", " 176 ")}),
-    "an unmapped message on a wheel message's ID": Attack(
-        "can:\n  dbc: v.dbc\n", "WheelSpeeds (0xB0) is not the only message of its frame ID "
-        "or name: Shadow", ("v.dbc", "BO_ 176 WheelSpeeds"),
-        {"v.dbc": dbc(("\nCM_ \"roadfriction project", '\nBO_ 176 Shadow: 8 ESC\n SG_ S : '
-                       '0|8@1+ (1,0) [0|255] "" ESC\n\nCM_ "roadfriction project'))}),
-    "one message defined twice": Attack(
-        "can:\n  dbc: v.dbc\n", "WheelSpeeds (0xB1) is not the only message of its frame ID "
-        "or name: again at", ("v.dbc", "BO_ 177 WheelSpeeds"),
-        {"v.dbc": dbc(("\nCM_ \"roadfriction project", '\nBO_ 177 WheelSpeeds: 8 ESC\n SG_ S : '
-                       '0|8@1+ (1,0) [0|255] "" ESC\n\nCM_ "roadfriction project'))}),
+        ("v.dbc", "BO_ 176 WheelSpeeds"), {"v.dbc": PROJECT_DBC_TEXT.replace(" 192 ", " 176 ")}),
+    "an unmapped message on a wheel message's ID": in_vehicle_dbc(
+        "WheelSpeeds (0xB0) is not the only message of its frame ID or name: Shadow",
+        "BO_ 176 WheelSpeeds", extra_message("BO_ 176 Shadow: 8 ESC")),
+    "one message defined twice": in_vehicle_dbc(
+        "WheelSpeeds (0xB1) is not the only message of its frame ID or name: again at",
+        "BO_ 177 WheelSpeeds", extra_message("BO_ 177 WheelSpeeds: 8 ESC")),
     "four wheels on one signal": Attack(
         "can:\n  wheels:\n" + "".join(f"    {w}: {{message: WheelSpeeds, signal: WheelSpeedFL}}\n"
                                       for w in ("fl", "fr", "rl", "rr")),
@@ -133,25 +141,25 @@ ATTACKS: dict[str, Attack] = {
         "can.messages.WheelSpeeds.counter.signal and can.wheels.rr.signal both name",
         ("c.yaml", "can:")),
     "output ID an input ID": Attack(
-        "can:\n  output: {dbc: o.dbc}\n", "RoadFriction (0xB0) has the frame ID of the input "
-        "WheelSpeeds", ("@project", "BO_ 176 WheelSpeeds"),
+        "can:\n  output: {dbc: o.dbc}\n",
+        "RoadFriction (0xB0) has the frame ID of the input WheelSpeeds",
+        ("@project", "BO_ 176 WheelSpeeds"),
         {"o.dbc": PROJECT_DBC_TEXT.replace(" 176 ", " 1 ").replace(" 992 ", " 176 ")}),
-    "output ID another vehicle message's": Attack(
-        "can:\n  dbc: v.dbc\n", "RoadFriction (0x3E0) has the frame ID of Gateway in the "
-        "vehicle DBC: two senders on one ID", ("v.dbc", "BO_ 992 Gateway"),
-        {"v.dbc": PROJECT_DBC_TEXT.replace("BO_ 992 RoadFriction", "BO_ 992 Gateway")}),
-    "E2EDataID 99999999": Attack(
-        "can:\n  output: {dbc: o.dbc}\n", "RoadFriction has E2EDataID 99999999",
-        ("o.dbc", "BO_ 992 99999999"),
-        {"o.dbc": dbc(('BA_ "E2EDataID" BO_ 992 992;', 'BA_ "E2EDataID" BO_ 992 99999999;'))}),
+    "output ID another vehicle message's": in_vehicle_dbc(
+        "RoadFriction (0x3E0) has the frame ID of Gateway in the vehicle DBC: two senders on "
+        "one ID", "BO_ 992 Gateway", ("BO_ 992 RoadFriction", "BO_ 992 Gateway")),
+    "E2EDataID 99999999": in_output_dbc(
+        "RoadFriction has E2EDataID 99999999", "BO_ 992 99999999",
+        ('"E2EDataID" BO_ 992 992;', '"E2EDataID" BO_ 992 99999999;')),
     "E2EDataID -5 (input)": Attack(
         FOUR_WHEEL.replace("can:\n", "can:\n  dbc: v.dbc\n", 1),
         "can.messages.VehicleSpeed.checksum.data_id: VehicleSpeed has E2EDataID -5",
         ("v.dbc", "BO_ 192 -5"),
-        {"v.dbc": dbc(('BA_ "E2EDataID" BO_ 192 192;', 'BA_ "E2EDataID" BO_ 192 -5;'))}),
+        {"v.dbc": dbc(('"E2EDataID" BO_ 192 192;', '"E2EDataID" BO_ 192 -5;'))}),
     "config data_id 99999999": Attack(
-        "can:\n  output: {data_id: 99999999}\n", "can.output.data_id: Input should be less "
-        "than or equal to 65535", ("c.yaml", "data_id: 99999999")),
+        "can:\n  output: {data_id: 99999999}\n",
+        "can.output.data_id: Input should be less than or equal to 65535",
+        ("c.yaml", "data_id: 99999999")),
     "pitch inertia 1e-300": Attack(
         "estimator:\n  vehicle: {pitch_inertia_kgm2: 1.0e-300}\n  normal_force: {model: pitch}\n",
         "estimator.vehicle.pitch_inertia_kgm2: Input should be greater than or equal to 5",
@@ -170,8 +178,8 @@ ATTACKS: dict[str, Attack] = {
         "estimator:\n  vehicle: {rolling_resistance_n: 5000}\n", "more than 5 % of the car's",
         ("c.yaml", "vehicle:")),
     "min_points no maneuver reaches": Attack(
-        "estimator:\n  rls: {min_points: 50000}\n", "rls.min_points 50000 is more than the "
-        "2,000 samples", ("c.yaml", "estimator:")),
+        "estimator:\n  rls: {min_points: 50000}\n",
+        "rls.min_points 50000 is more than the 2,000 samples", ("c.yaml", "estimator:")),
     "a counter whose every step passes": Attack(
         "can:\n  messages:\n    BrakeStatus:\n      counter: {signal: BrakeStatusCounter, "
         "max_delta: 15}\n  brake: {message: BrakeStatus, switch: BrakeSwitch}\n",
@@ -184,29 +192,23 @@ ATTACKS: dict[str, Attack] = {
         "can:\n  brake: {message: BrakeStatus, switch: BrakeSwitch}\n  messages:\n"
         "    BrakeStatus: {cycle_time_s: 10, timeout_cycles: 1000}\n",
         "BrakeStatus would count as fresh for 10000 s", ("", "")),
-    "a wheel speed in 10 km/h steps": Attack(
-        "can:\n  dbc: v.dbc\n", "signal WheelSpeedRL steps by 10 km/h per raw value",
-        ("v.dbc", "SG_ WheelSpeedRL"),
-        {"v.dbc": dbc(("WheelSpeedRL : 32|16@1+ (0.01,0) [0|655.33]",
-                       "WheelSpeedRL : 32|16@1+ (10,0) [0|655330]"))}),
-    "a wheel speed that stops at 25 km/h": Attack(
-        "can:\n  dbc: v.dbc\n", "signal WheelSpeedFR reaches only 25.5 km/h",
-        ("v.dbc", "SG_ WheelSpeedFR"),
-        {"v.dbc": dbc(("WheelSpeedFR : 16|16@1+ (0.01,0) [0|655.33]",
-                       "WheelSpeedFR : 16|8@1+ (0.1,0) [0|25.5]"))}),
-    "FrictionClass in two bits": Attack(
-        "can:\n  output: {dbc: o.dbc}\n", "signal FrictionClass holds raw values 0-3, which "
-        "leaves no room for the values it carries (0-4)", ("o.dbc", "SG_ FrictionClass"),
-        {"o.dbc": dbc(("FrictionClass : 14|3@1+ (1,0) [0|4]",
-                       "FrictionClass : 14|2@1+ (1,0) [0|3]"),
-                      ('VAL_ 992 FrictionClass 4 "ERROR" 3', 'VAL_ 992 FrictionClass 3'))}),
+    "a wheel speed in 10 km/h steps": in_vehicle_dbc(
+        "signal WheelSpeedRL steps by 10 km/h per raw value", "SG_ WheelSpeedRL",
+        ("RL : 32|16@1+ (0.01,0) [0|655.33]", "RL : 32|16@1+ (10,0) [0|655330]")),
+    "a wheel speed that stops at 25 km/h": in_vehicle_dbc(
+        "signal WheelSpeedFR reaches only 25.5 km/h", "SG_ WheelSpeedFR",
+        ("FR : 16|16@1+ (0.01,0) [0|655.33]", "FR : 16|8@1+ (0.1,0) [0|25.5]")),
+    "FrictionClass in two bits": in_output_dbc(
+        "signal FrictionClass holds raw values 0-3, which leaves no room for the values it "
+        "carries (0-4)", "SG_ FrictionClass",
+        ("FrictionClass : 14|3@1+ (1,0) [0|4]", "FrictionClass : 14|2@1+ (1,0) [0|3]"),
+        ('VAL_ 992 FrictionClass 4 "ERROR" 3', "VAL_ 992 FrictionClass 3")),
     "a qualifier value the signal cannot hold": Attack(
-        FOUR_WHEEL.replace("ok_raw: [0]", "ok_raw: [0, 9]"), "[9] can never be raw values of "
-        "VehicleSpeedQualifier (0-3)", ("", "")),
-    "a 200-byte frame": Attack(
-        "can:\n  dbc: v.dbc\n", "WheelSpeeds is 200 bytes long; a CAN or CAN FD frame is",
-        ("v.dbc", "BO_ 176 WheelSpeeds"),
-        {"v.dbc": dbc(("BO_ 176 WheelSpeeds: 8", "BO_ 176 WheelSpeeds: 200"))}),
+        FOUR_WHEEL.replace("ok_raw: [0]", "ok_raw: [0, 9]"),
+        "[9] can never be raw values of VehicleSpeedQualifier (0-3)", ("", "")),
+    "a 200-byte frame": in_vehicle_dbc(
+        "WheelSpeeds is 200 bytes long; a CAN or CAN FD frame is", "BO_ 176 WheelSpeeds",
+        ("BO_ 176 WheelSpeeds: 8", "BO_ 176 WheelSpeeds: 200")),
 }
 """Name -> attack. ``at`` with an empty file: a mapping problem named by its config field (no
 line in either file says it)."""
