@@ -591,7 +591,7 @@ def test_endless_config_and_dbc(tmp_path: Path, capsys: pytest.CaptureFixture[st
         f.truncate(65 << 20)
     cfg.write_text(f"can:\n  dbc: {big_dbc}\n")
     rc, err, _ = _cli(capsys, "check-config", cfg)
-    assert rc == 78 and "too large for a DBC file (over 64 MiB)" in _one_line_naming(
+    assert rc == 78 and "too large for a DBC file (over 1 MiB)" in _one_line_naming(
         err, big_dbc)
 
 

@@ -150,8 +150,7 @@ def read_dbc_bytes(path: Path, field: str = "can.dbc") -> bytes:
         ConfigError: it cannot be read, or it is larger.
     """
     try:  # a regular file only (a FIFO would block, /dev/zero never end), bounded
-        return read_input(path, MAX_DBC_BYTES, "a DBC file (parsing a larger one would take "
-                          "more memory and time than the service has)")
+        return read_input(path, MAX_DBC_BYTES, "a DBC file")  # (the cap: MAX_DBC_BYTES)
     except InputFileError as exc:
         raise ConfigError([f"{field}: cannot read DBC {exc}"]) from None
 

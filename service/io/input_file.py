@@ -143,7 +143,7 @@ def read_input(path: Path | str, limit: int, what: str, *, follow_symlinks: bool
     """The whole content of the regular file ``path``, at most ``limit`` bytes.
 
     ``what`` names the kind in the refusal (``"a DBC file"`` gives ``too large for a DBC file
-    (over 64 MiB)``). ``check`` is called with the opened file's ``fstat`` before anything is
+    (over 1 MiB)``). ``check`` is called with the opened file's ``fstat`` before anything is
     read (what it raises propagates: a trust check on the very file that is read).
 
     Raises:
