@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import logging
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,12 @@ from service.core.ofd import OFDDesign, design_ofd
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
+
+# In-process commands bind logging to the stream of the test that ran them; a record emitted
+# later (a python-can bus collected in another test: "was not properly shut down") would then
+# print "--- Logging error ---" with a traceback into whichever test is running, failing its
+# "no traceback" check by the garbage collector's timing. Logging's own switch for that:
+logging.raiseExceptions = False
 
 
 @functools.cache

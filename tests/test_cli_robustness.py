@@ -341,11 +341,12 @@ def _virtual_bus_config(tmp_path: Path) -> Path:
 FIFO_COMMANDS: dict[str, list[str]] = {
     "replay": ["replay", "{fifo}.log", "--config", str(REPO / "config.yaml"), "--no-progress"],
     "estimate": ["estimate", "{fifo}.csv", "--config", str(REPO / "config.yaml"), "--factory"],
-    "check-config": ["check-config", "{fifo}.yaml"],
     "design-filter": ["design-filter", "--from-log", "{fifo}.log", "--config",
                       str(REPO / "config.yaml")],
 }
-"""Commands interrupted while they read an input that is a FIFO nobody writes to yet."""
+"""Commands interrupted while they read an input that is a FIFO nobody writes to yet
+(``check-config`` reads only bounded regular files: a FIFO as its configuration is refused
+at once, ``tests/test_input_files.py::test_fifo_as_configuration``, so nothing blocks)."""
 
 
 @pytest.mark.parametrize("name", list(FIFO_COMMANDS))
@@ -429,8 +430,9 @@ def test_ctrl_c_stops_the_daemon_with_130(tmp_path: Path) -> None:
 
 
 def test_every_command_has_a_ctrl_c_test() -> None:
-    """The SIGINT tests above cover every command."""
-    covered = {*FIFO_COMMANDS, "demo", "simulate", "run"}
+    """The SIGINT tests above cover every command (``monitor``'s is
+    ``tests/test_monitor.py::test_monitor_exits_130_quietly_on_ctrl_c``)."""
+    covered = {*FIFO_COMMANDS, "demo", "simulate", "run", "monitor", "check-config"}
     assert covered == set(_subparsers(build_parser()))
 
 
@@ -683,4 +685,4 @@ def test_replay_series_is_named_apart_from_estimate_samples(
         line = one_line(capsys.readouterr().err, series)
         assert "this is the per-sample series that replay --series writes" in line
     readme = (REPO / "README.md").read_text()
-    assert "--csv samples.csv" not in readme and "--series series.csv" in readme
+    assert "--csv samples.csv" not in readme and "--series /tmp/series.csv" in readme
