@@ -3,16 +3,14 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import pytest
+from benchmark_module import load_benchmark
 
 REPO = Path(__file__).resolve().parents[1]
-SCRIPT = REPO / "benchmarks" / "rav4_ground_speed.py"
 DATA = REPO.parent / "shared" / "data" / "comma2k19-rav4"
 
 pytestmark = pytest.mark.skipif(not (DATA / "gnss_ublox.csv").exists(),
@@ -20,15 +18,7 @@ pytestmark = pytest.mark.skipif(not (DATA / "gnss_ublox.csv").exists(),
 
 
 def _load() -> ModuleType:
-    name = "rav4_ground_speed"
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("rav4_ground_speed")
 
 
 @pytest.fixture(scope="module")
