@@ -58,7 +58,8 @@ from service.startup import Pipeline, build_pipeline
 log = logging.getLogger(__name__)
 
 MAX_WAIT_S = 0.05            # the loop comes round at least this often (signals, watchdog)
-MAX_BATCH = 1000             # frames drained per pass before the cyclic output is served
+MAX_BATCH = 1000             # frames drained per pass before the watchdog and STATUS= are served
+MAX_BATCH_S = 0.2            # ... or this long (s): a backlog never starves the watchdog
 STATUS_EVERY_S = 5.0
 STATE_SAVE_MIN_INTERVAL_S = 5.0
 UNHEALTHY_AFTER_ERRORS = 100  # consecutive internal errors: stop feeding the watchdog
@@ -274,19 +275,40 @@ class Daemon:
         due = proc.next_due
         wait = MAX_WAIT_S if due is None else min(MAX_WAIT_S, max(0.0, due - now))
         msg = self.bus.recv(wait)
-        # Drain what is queued before judging freshness by the clock: after a stall the socket
-        # buffer holds older frames, and ticking first would call them stale.
+        # Drain what is queued, then serve the cyclic frames that are due by the clock — but
+        # only up to a moment at which the queue was seen empty (``empty_at``: the clock read
+        # just before a receive that returned nothing). A frame stamped before that moment was
+        # queued before that receive, so it has been processed: the frames the clock adds are
+        # then exactly those a replay of the same frames publishes, even when the loop runs
+        # behind its input (a backlog after a stall, or a machine slower than the bus). While
+        # frames are still queued, the clock says nothing: the frames' own timestamps publish
+        # (:meth:`FrameProcessor.process`), as in replay, and ticking first would call them
+        # stale. A pass ends after MAX_BATCH frames or MAX_BATCH_S, so the watchdog and
+        # STATUS= are served during a long backlog too.
+        empty_at: float | None = None
         drained = 0
-        while msg is not None:
+        started = time.monotonic()
+        while True:
+            if msg is None:
+                if empty_at is not None:
+                    break
+                empty_at = self.clock()
+                msg = self.bus.recv(0.0)
+                continue
+            empty_at = None
             self.stats.frames += 1
             if self.stamp is not None:
                 msg.timestamp = self.stamp(msg.timestamp)
             self._guarded(proc.process, msg)
             drained += 1
-            if drained >= MAX_BATCH or self._stop:
+            if self._stop or drained >= MAX_BATCH or (
+                drained % 32 == 0 and time.monotonic() - started >= MAX_BATCH_S
+            ):
                 break
+            empty_at = self.clock()
             msg = self.bus.recv(0.0)
-        self._guarded(proc.tick, self.clock())
+        if empty_at is not None:
+            self._guarded(proc.tick, empty_at)
         mono = time.monotonic()
         interval = self.notifier.watchdog_interval_s
         if interval is not None and mono - self._last_watchdog >= interval and self.healthy:
