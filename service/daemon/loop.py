@@ -59,7 +59,7 @@ log = logging.getLogger(__name__)
 
 MAX_WAIT_S = 0.05            # the loop comes round at least this often (signals, watchdog)
 MAX_BATCH = 1000             # frames drained per pass before the watchdog and STATUS= are served
-MAX_BATCH_S = 0.2            # ... or this long (s): a backlog never starves the watchdog
+MAX_BATCH_S = MAX_WAIT_S     # ... or this long (s): a backlog never holds up the watchdog
 STATUS_EVERY_S = 5.0
 STATE_SAVE_MIN_INTERVAL_S = 5.0
 UNHEALTHY_AFTER_ERRORS = 100  # consecutive internal errors: stop feeding the watchdog
