@@ -302,7 +302,7 @@ class Daemon:
             self._guarded(proc.process, msg)
             drained += 1
             if self._stop or drained >= MAX_BATCH or (
-                drained % 32 == 0 and time.monotonic() - started >= MAX_BATCH_S
+                drained % 8 == 0 and time.monotonic() - started >= MAX_BATCH_S
             ):
                 break
             empty_at = self.clock()
