@@ -171,6 +171,7 @@ class FrameProcessor:
                 decoder.driving_at(t, self._pedal_threshold, self._torque_threshold),
             )
             # The observer's speed is of the sample's own instant (age 0).
+            self.estimator.speed_bridge = source.bridge
             events = self.estimator.update(
                 sample.t_s, w, est.v_mps if est is not None else None, abs_active,
                 sample.t_s if est is not None else None,

@@ -41,8 +41,8 @@ from service.core.fusion import (
     fuse,
     wheel_ratios,
 )
-from service.core.ground_speed import DRIVEN_WHEELS
-from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker
+from service.core.ground_speed import DRIVEN_WHEELS, SpeedBridge
+from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker, refit
 from service.core.normal_force import make_load_transfer
 from service.core.reference import TierReference, WheelFactors
 from service.core.regression import fit_slip_line
@@ -57,6 +57,9 @@ FACTOR_LEARNING = 5
 """Maneuvers per wheel during which its factor is learnt even from wheels that disagree."""
 LIGHT_MIN_CALIBRATION = 3
 """Proven brakes the light tier's reference needs before it gives verdicts."""
+BRIDGE_WAIT_S = 1.5
+"""How long after its brake ended a vehicle maneuver on the observer's speed waits for the
+bridge (the wheels trusted again and settled) before it is fused without one, s."""
 CALIBRATION_FORMAT = 2
 """Layout of :meth:`FrictionEstimator.calibration_payload` (1: per-wheel point buffers)."""
 MAX_ACCEL_MPS2 = 15.0
@@ -295,6 +298,17 @@ class FrictionEstimator:
         """Largest σ/v of the vehicle maneuver in progress while its demand was below the main
         and the light µcut (what the fit at each tier depends on)."""
         self._max_sigma_ratio = config.ground_speed.max_uncertainty_ratio
+        self.speed_bridge: SpeedBridge | None = None
+        """The observer's latest bridge of a stretch without trusted wheels (the caller sets
+        it with each sample): a vehicle maneuver whose brake it spans has its slips formed
+        again with the speed corrected by it before it is fused (:meth:`_apply_bridge`)."""
+        self._group_v: dict[float, float] = {}
+        """The ground speed of each point of the vehicle maneuver in progress (observer only)."""
+        self._held = False
+        """A finished vehicle maneuver waits for the bridge of its brake."""
+        self._late: list[VehicleEstimate] = []
+        self.bridged = 0
+        """Vehicle maneuvers whose slips a bridge corrected."""
         self._maneuver_count = 0
         """Vehicle maneuvers so far: the reference's measure of tyre use (drift per brake)."""
         self._last_vehicle: VehicleEstimate | None = None
@@ -328,6 +342,8 @@ class FrictionEstimator:
 
     def _restart(self, reason: str) -> None:
         self.resets[reason] = self.resets.get(reason, 0) + 1
+        if self._held:  # a finished brake waiting for its bridge: it goes out as it is
+            self._late.append(self._finish_vehicle())
         self._ofd.reset()
         if self._smoother is not None:
             self._smoother.reset()
@@ -346,6 +362,7 @@ class FrictionEstimator:
         self._group_demand = 0.0
         self._mu_tot1 = self._mu_tot2 = 0.0
         self._group_sigma = [0.0, 0.0]
+        self._group_v.clear()
         self._ok = False
 
     def update(
@@ -356,6 +373,23 @@ class FrictionEstimator:
         abs_active: bool = False,
         velocity_t_s: float | None = None,
         velocity_sigma_mps: float = 0.0,
+    ) -> list[VehicleEstimate] | None:
+        """Process one sample (arguments and result: :meth:`_update`)."""
+        events = self._update(t_s, wheel_speeds_mps, velocity_mps, abs_active, velocity_t_s,
+                              velocity_sigma_mps)
+        if self._late:  # a held maneuver finished by a restart of this sample
+            events = [*self._late, *(events or ())]
+            self._late = []
+        return events
+
+    def _update(
+        self,
+        t_s: float,
+        wheel_speeds_mps: Sequence[float],
+        velocity_mps: float | None,
+        abs_active: bool,
+        velocity_t_s: float | None,
+        velocity_sigma_mps: float,
     ) -> list[VehicleEstimate] | None:
         """Process one sample.
 
@@ -561,6 +595,10 @@ class FrictionEstimator:
                 if ch.tracker.unstable:
                     stable = False
         if any_active:
+            if self._held:  # the next brake began before the last one's bridge came
+                events = [self._finish_vehicle()]
+            if self._observed:
+                self._group_v[t_point] = vd
             # Vehicle demand: braking force over the braked wheels' load, held for three
             # samples while every wheel is stable. It is at most the most utilised wheel's
             # |µ|, whatever the brake shares, so it is a safe proof of µmax.
@@ -582,7 +620,9 @@ class FrictionEstimator:
             if stable and not self._group_abs and held > self._group_demand:
                 self._group_demand = held
         elif self._group_records:
-            events = [self._finish_vehicle()]
+            self._held = self._observed and self._awaits_bridge(t_point)
+            if not self._held:
+                events = [self._finish_vehicle()]
         if traction is not None and traction.step(t_point, vd, frac, force, loads,
                                                   self._sigma_rel):
             done = self._finish_traction(t_point)
@@ -608,9 +648,55 @@ class FrictionEstimator:
         estimate = classify_maneuver(result, k_ref, self.config.classifier)
         self._group_records.append((result, estimate, k_ref))
 
+    def _bridge_of_group(self) -> SpeedBridge | None:
+        """The observer's bridge spanning the brake of the finished maneuver, if it came."""
+        bridge = self.speed_bridge
+        if bridge is None or not self._group_records:
+            return None
+        first = min(r.t_start for r, _, _ in self._group_records)
+        last = max((r.fit_times[-1] for r, _, _ in self._group_records if r.fit_times),
+                   default=first)
+        return bridge if bridge.t_from <= first and bridge.t_to >= last else None
+
+    def _awaits_bridge(self, now: float) -> bool:
+        """Whether the finished maneuver should wait (at most :data:`BRIDGE_WAIT_S`) for the
+        observer's bridge of its brake."""
+        if self._bridge_of_group() is not None:
+            return False
+        end = max(r.t_end for r, _, _ in self._group_records)
+        return now - end < BRIDGE_WAIT_S
+
+    def _apply_bridge(self, bridge: SpeedBridge) -> None:
+        """Form the slips of the finished maneuver's fits again with the ground speed the
+        bridge corrects (v − e(t), e linear through the brake), and redo the fits."""
+        speeds = self._group_v
+        min_speed = self._min_speed
+        cfg = self.config
+        records = []
+        for result, estimate, k_ref in self._group_records:
+            if result.fit_points:
+                slips = []
+                for (_, s), t in zip(result.fit_points, result.fit_times, strict=True):
+                    v = speeds.get(t)
+                    corrected = None
+                    if v is not None:
+                        w = (1.0 + s) * v if s <= 0.0 else v / (1.0 - s)  # eq. 2.2 inverted
+                        corrected = wheel_slip(w, v - bridge.error_at(t), min_speed)
+                    slips.append(s if corrected is None else corrected)
+                result = refit(result, slips, cfg.rls)
+                estimate = classify_maneuver(result, k_ref, cfg.classifier)
+            records.append((result, estimate, k_ref))
+        self._group_records = records
+        self.bridged += 1
+
     def _finish_vehicle(self) -> VehicleEstimate:
         """Every wheel's maneuver has ended: fuse, classify, then let it calibrate."""
         cfg = self.config
+        self._held = False
+        bridge = self._bridge_of_group() if self._observed else None
+        if bridge is not None:
+            self._apply_bridge(bridge)
+        self._group_v.clear()
         # A wheel that started twice within one vehicle maneuver: keep its fuller part.
         by_wheel: dict[Wheel, ManeuverResult] = {}
         for r, _, _ in self._group_records:

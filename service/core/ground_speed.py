@@ -51,6 +51,7 @@ __all__ = [
     "GroundSpeedSource",
     "ObserverSettings",
     "SourceSettings",
+    "SpeedBridge",
     "make_ground_speed_source",
 ]
 
@@ -157,6 +158,8 @@ class GroundSpeedObserver:
         """Measurements used since the last restart."""
         self.rejected = 0
         """Measurements rejected by the innovation gate since the last restart."""
+        self.last_correction = 0.0
+        """How much the latest used measurement moved the speed, m/s."""
         self.bias_learned = False
         """The offset has been observed (a trusted measurement came after accelerometer
         values): until then the integrated accelerometer is not a ground speed."""
@@ -237,6 +240,7 @@ class GroundSpeedObserver:
             self.reset()
         r = noise_mps * noise_mps
         if not self._started:
+            self.last_correction = 0.0
             self._t = t_s
             self._v = speed_mps
             self._pvv = r
@@ -268,7 +272,9 @@ class GroundSpeedObserver:
         kv = pvv / s
         kb = pvb / s
         kr = pvr / s
+        v_before = self._v
         self._v = max(0.0, self._v + kv * innovation)
+        self.last_correction = self._v - v_before
         self._b += kb * innovation
         self._r += kr * innovation
         # P ← P − K·(first row of P)
@@ -303,6 +309,21 @@ class GroundSpeedObserver:
         sigma = math.sqrt(max(pvv, 0.0) + self._sys * self._sys)
         return GroundSpeedEstimate(t_s, v, sigma, self._b, a, trusted)
 
+    @property
+    def bias_mps2(self) -> float:
+        """The offset b at the latest state, m/s²."""
+        return self._b
+
+    @property
+    def scale(self) -> float:
+        """1/(1 + g·κ): the pitch model's scale on the accelerometer."""
+        return self._scale
+
+    @property
+    def speed_sigma_mps(self) -> float:
+        """The filter's own speed uncertainty at its latest state, m/s."""
+        return math.sqrt(max(self._pvv, 0.0))
+
     def acceleration(self) -> float:
         """The acceleration in use at the latest state, offset and pitch removed, m/s² (NaN
         without a fresh accelerometer value)."""
@@ -318,6 +339,46 @@ class GroundSpeedObserver:
             self.reset()
             return
         self._predict(t_s)
+
+
+BRIDGE_MIN_GAP_S = 0.5
+"""A stretch without a trusted measurement at least this long (a brake) is bridged."""
+BRIDGE_SETTLE_S = 0.5
+"""After such a stretch, the corrections of this long of trusted measurements are summed into
+the speed error the stretch ended with."""
+
+
+@dataclass(frozen=True, slots=True)
+class SpeedBridge:
+    """What the wheels said, once trusted again, about the speed carried through a brake.
+
+    Through a stretch without trusted measurements the speed rests on the integrated
+    accelerometer, and its error grows as the offset (grade, drift) and the pitch model err.
+    When the wheels roll freely again the filter corrects the speed; the corrections of its
+    first :data:`BRIDGE_SETTLE_S` are that error. Its growth through the stretch is taken as
+    linear in time (a constant offset error), so the speed of an instant inside it was off by
+    :meth:`error_at`: a brake's slips can be formed again once it is over (a fixed-interval
+    smoother's correction, of the two ends only).
+
+    Attributes:
+        t_from: the last trusted measurement before the stretch, s.
+        t_to: the first one after it, s.
+        error_mps: how far the speed at ``t_to`` was above the ground speed, m/s.
+        sigma_mps: the filter's speed uncertainty once settled, m/s.
+    """
+
+    t_from: float
+    t_to: float
+    error_mps: float
+    sigma_mps: float
+
+    def error_at(self, t_s: float) -> float:
+        """The speed's error at ``t_s``, m/s (0 before the stretch, ``error_mps`` after)."""
+        if t_s <= self.t_from:
+            return 0.0
+        if t_s >= self.t_to:
+            return self.error_mps
+        return self.error_mps * (t_s - self.t_from) / (self.t_to - self.t_from)
 
 
 DRIVEN_WHEELS: dict[str, tuple[int, ...]] = {"front": (0, 1), "rear": (2, 3), "all": (0, 1, 2, 3)}
@@ -377,12 +438,47 @@ class GroundSpeedSource:
         self._untrusted_until = -math.inf
         self.last: GroundSpeedEstimate | None = None
         """The estimate at the latest wheel sample."""
+        self._last_used = -math.inf
+        self._settling: tuple[float, float, float, float, float] | None = None
+        self.bridge: SpeedBridge | None = None
+        """The latest bridged stretch (:class:`SpeedBridge`), once settled."""
 
     def reset(self) -> None:
         """A new time base: forget everything."""
         self.observer.reset()
         self._untrusted_until = -math.inf
         self.last = None
+        self._last_used = -math.inf
+        self._settling = None
+        self.bridge = None
+
+    def _measured(self, t_s: float, used: bool, bias_before: float) -> None:
+        """Bookkeeping of a measurement at ``t_s`` (``bias_before``: the offset before it):
+        the bridge of a stretch without any (:class:`SpeedBridge`)."""
+        obs = self.observer
+        if not used:
+            if not obs.started:  # lost track: no stretch can be bridged across the restart
+                self._last_used = -math.inf
+                self._settling = None
+            return
+        settling = self._settling
+        if settling is not None:
+            # The filter corrects the speed directly, and through the offset it integrates
+            # from here on: both are the error the stretch left (relative to carrying on with
+            # the offset it had).
+            t_from, t_to, total, b0, t_prev = settling
+            total += obs.last_correction - (bias_before - b0) * obs.scale * (t_s - t_prev)
+            if t_s - t_to >= BRIDGE_SETTLE_S:
+                # What carrying on with the old offset would have drifted since t_to (the
+                # offset learned meanwhile is the better value) is no error of the stretch.
+                since = (obs.bias_mps2 - b0) * obs.scale * (t_s - t_to)
+                self.bridge = SpeedBridge(t_from, t_to, -total - since, obs.speed_sigma_mps)
+                self._settling = None
+            else:
+                self._settling = (t_from, t_to, total, b0, t_s)
+        elif t_s - self._last_used >= BRIDGE_MIN_GAP_S and math.isfinite(self._last_used):
+            self._settling = (self._last_used, t_s, obs.last_correction, bias_before, t_s)
+        self._last_used = t_s
 
     def on_accel(self, t_s: float, accel_mps2: float) -> None:
         """An accelerometer value, m/s² forward positive (sign and unit already applied)."""
@@ -395,7 +491,9 @@ class GroundSpeedSource:
 
     def on_sensor_speed(self, t_s: float, speed_mps: float) -> None:
         """An independent ground-speed sensor's value at ``t_s``."""
-        self.observer.measure(t_s, speed_mps, self.settings.sensor_noise_mps)
+        obs = self.observer
+        b = obs.bias_mps2
+        self._measured(t_s, obs.measure(t_s, speed_mps, self.settings.sensor_noise_mps), b)
 
     def on_gnss(self, t_s: float, speed_mps: float) -> None:
         """A GNSS speed received at ``t_s`` (measured ``gnss_latency_s`` before)."""
@@ -403,7 +501,9 @@ class GroundSpeedSource:
         obs = self.observer
         if obs.started:
             obs.advance(t_s)
-        obs.measure(t_s, self._advanced(speed_mps, s.gnss_latency_s), s.gnss_noise_mps)
+        b = obs.bias_mps2
+        self._measured(t_s, obs.measure(t_s, self._advanced(speed_mps, s.gnss_latency_s),
+                                        s.gnss_noise_mps), b)
 
     def on_wheels(
         self,
@@ -432,11 +532,13 @@ class GroundSpeedSource:
         undriven = [i for i in usable if i not in self._driven]
         trusted = undriven if undriven or driving else usable
         used = False
+        b = obs.bias_mps2
         if trusted:
             z = self._axle_mean(wheels_mps, trusted)
             if z is not None:
                 noise = obs.settings.wheel_noise_mps / math.sqrt(len(trusted))
                 used = obs.measure(t_s, self._advanced(z, s.wheel_lag_s), noise)
+        self._measured(t_s, used, b)
         est = obs.estimate(t_s, used)
         self.last = est
         return est

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 from service.config import ManeuverConfig, RLSConfig, Wheel
@@ -42,6 +42,10 @@ class ManeuverResult:
         k_light: the same fit at the light tier's lower µcut (``maneuver.light_mu_cut``), or
             ``None`` (tier off, or not reached while stable).
         cut_points: the (µ, s) points of that fit (µ and s negative), for self-calibration.
+        fit_points, fit_times: every (µ, s) point the fit took (up to µcut, or to the end when
+            µcut was not reached) and its timestamp, s: a ground speed corrected after the
+            brake re-forms their slips (:func:`refit`).
+        light_points: how many of them the light tier's fit had taken (0: not reached).
         unstable: the wheel left its stable range (lock or ABS-like cycling) during the maneuver.
         t_start, t_end: timestamps of its first and last point, s.
     """
@@ -56,6 +60,9 @@ class ManeuverResult:
     unstable: bool
     n_points: int
     end_reason: EndReason
+    fit_times: tuple[float, ...] = ()
+    fit_points: tuple[tuple[float, float], ...] = ()
+    light_points: int = 0
 
 
 class ManeuverTracker:
@@ -64,7 +71,7 @@ class ManeuverTracker:
     __slots__ = (
         "_active", "_cut_reached", "_demand", "_history", "_k_cut", "_k_light", "_last_t",
         "_light_cut", "_mcfg", "_mu1", "_mu2", "_n", "_points", "_released_since", "_rls",
-        "_t_start", "_unstable", "wheel",
+        "_t_start", "_times", "_unstable", "wheel",
     )
 
     def __init__(self, wheel: Wheel, maneuver: ManeuverConfig, rls: RLSConfig) -> None:
@@ -87,6 +94,7 @@ class ManeuverTracker:
         self._k_cut: SlopeEstimate | None = None
         self._k_light: SlopeEstimate | None = None
         self._points: list[tuple[float, float]] = []
+        self._times: list[float] = []
         self._n = 0
         self._t_start = 0.0
         self._last_t = 0.0
@@ -144,6 +152,9 @@ class ManeuverTracker:
             unstable=self._unstable,
             n_points=self._n,
             end_reason=reason,
+            fit_times=tuple(self._times),
+            fit_points=tuple(self._points),
+            light_points=self._k_light.n_points if self._k_light is not None else 0,
         )
         self._clear()
         return result
@@ -192,6 +203,7 @@ class ManeuverTracker:
             if not self._cut_reached:
                 self._rls.update(mu, slip)
                 self._points.append((mu, slip))
+                self._times.append(t_s)
                 if self._k_light is None and demand >= self._light_cut:
                     self._k_light = self._rls.estimate()
                 if demand >= cfg.mu_cut:
@@ -200,3 +212,23 @@ class ManeuverTracker:
         if t_s - self._t_start > cfg.max_duration_s:
             return self.end(EndReason.TIMEOUT)
         return None
+
+
+def refit(result: ManeuverResult, slips: list[float], rls: RLSConfig) -> ManeuverResult:
+    """``result`` with its fits redone on corrected slips (one per point of ``fit_points``,
+    same order): the same RLS over the same µ, read at the same points (the light tier's and
+    µcut's), so that only the slips differ."""
+    fit = RLSSlipSlope(rls.forgetting_factor, rls.initial_covariance, rls.min_points,
+                       rls.min_mu_span)
+    k_light: SlopeEstimate | None = None
+    points = []
+    for i, ((mu, _), slip) in enumerate(zip(result.fit_points, slips, strict=True), 1):
+        fit.update(mu, slip)
+        points.append((mu, slip))
+        if i == result.light_points:
+            k_light = fit.estimate()
+    k_cut = fit.estimate() if result.k_cut is not None else None
+    return replace(
+        result, k_cut=k_cut, k_light=k_light if result.k_light is not None else None,
+        cut_points=tuple(points) if result.cut_points else (), fit_points=tuple(points),
+    )
