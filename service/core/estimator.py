@@ -60,6 +60,12 @@ LIGHT_MIN_CALIBRATION = 3
 BRIDGE_WAIT_S = 1.5
 """How long after its brake ended a vehicle maneuver on the observer's speed waits for the
 bridge (the wheels trusted again and settled) before it is fused without one, s."""
+BRIDGED_SIGMA = math.sqrt(0.5)
+"""The ground speed's uncertainty inside a bridged brake, as a fraction of the observer's:
+the part of its error that is a constant offset error (a straight line in speed) is gone, and
+for the offset's random walk (an integrated random walk in speed, variance q·t³/3) a straight
+line between the two ends leaves q·T³/48 in the middle, half the q·T³/24 the observer carried
+there."""
 CALIBRATION_FORMAT = 2
 """Layout of :meth:`FrictionEstimator.calibration_payload` (1: per-wheel point buffers)."""
 MAX_ACCEL_MPS2 = 15.0
@@ -696,6 +702,7 @@ class FrictionEstimator:
         bridge = self._bridge_of_group() if self._observed else None
         if bridge is not None:
             self._apply_bridge(bridge)
+            self._group_sigma = [BRIDGED_SIGMA * s for s in self._group_sigma]
         self._group_v.clear()
         # A wheel that started twice within one vehicle maneuver: keep its fuller part.
         by_wheel: dict[Wheel, ManeuverResult] = {}
