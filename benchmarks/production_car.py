@@ -49,6 +49,9 @@ LIMITS = {"thesis": 0.05, "mixed": 0.05, "fourwheel": 0.05, "drift": 0.10, "swap
 COVERAGE_TARGET = 0.90
 COVERAGE_TARGETS = {"production": 0.70}
 """Programs whose coverage target is not ``COVERAGE_TARGET``."""
+COVERAGE_FROM = {"production": 0.3}
+"""Programs whose coverage target counts the brakes from another true demand than the
+table's ``COVERAGE_DEMAND`` (the no-free-wheel issue's target: brakes reaching 0.3)."""
 AFTER_CHANGE_TARGET = 5
 DESIGN = """## How the vehicle verdict is formed, and why
 
@@ -165,13 +168,16 @@ def shortfalls(name: str, s: Score) -> list[str]:
         out.append(f"misclassified {pct(rate)} (target ≤ {100 * limit:.0f} %) met")
     out.append(f"{s.dangerous} dangerous" + (" (target 0 met)" if s.dangerous == 0
                                              else ", target 0 MISSED"))
-    cov = s.coverage
+    # A program's target may count the brakes from another demand (production: its issue's
+    # "brakes reaching 0.3"); the table's column is always from COVERAGE_DEMAND.
+    from_demand = COVERAGE_FROM.get(name, COVERAGE_DEMAND)
+    cov = s.coverage_from(from_demand)
     target = COVERAGE_TARGETS.get(name, COVERAGE_TARGET)
+    what = f"coverage of the brakes reaching {from_demand:g} {pct(cov)}"
     if cov is not None and cov < target:
-        out.append(f"coverage {pct(cov)}, target missed by "
-                   f"{100 * (target - cov):.1f} points")
+        out.append(f"{what}, target missed by {100 * (target - cov):.1f} points")
     else:
-        out.append(f"coverage {pct(cov)} (target ≥ {100 * target:.0f} %) met")
+        out.append(f"{what} (target ≥ {100 * target:.0f} %) met")
     for n in s.wrong_after_change():
         out.append(f"{n} wrong in the {AFTER_CHANGE} brakes after the change"
                    + (" (target ≤ 5 met)" if n <= AFTER_CHANGE_TARGET else

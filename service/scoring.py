@@ -84,7 +84,12 @@ class Score:
     @property
     def coverage(self) -> float | None:
         """Share of brakes with a true demand ≥ ``COVERAGE_DEMAND`` that got a verdict."""
-        eligible = [m for m in self.maneuvers if m.demand >= COVERAGE_DEMAND]
+        return self.coverage_from(COVERAGE_DEMAND)
+
+    def coverage_from(self, demand: float) -> float | None:
+        """Share of brakes with a true demand ≥ ``demand`` that got a verdict (``None``
+        without such a brake)."""
+        eligible = [m for m in self.maneuvers if m.demand >= demand]
         if not eligible:
             return None
         return sum(1 for m in eligible if m.verdict != "not_available") / len(eligible)

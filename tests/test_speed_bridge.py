@@ -87,6 +87,8 @@ def _k_of_the_brake(drift_mps: float, bridge: bool) -> float:
         v = 0.5 * (w[2] + w[3]) + b.error_at(t)
         est.update(t, w, v, False, t, 0.02)
     assert len(records) == 1
+    # the event says what was corrected
+    assert records[0].estimate.speed_error_mps == (drift_mps if bridge else None)
     k = records[0].wheels[0].k_cut
     assert k is not None and k.k is not None
     return k.k

@@ -761,6 +761,8 @@ class FrictionEstimator:
             use_main=not doubt and speed_main,
             use_light=not doubt and light_ready and speed_light,
         )
+        if bridge is not None:
+            est = replace(est, speed_error_mps=bridge.error_mps)
         if not (speed_main and speed_light) and est.basis is None and est.plausible:
             worst = sigma_main if not speed_main else sigma_light
             est = replace(est, withheld=(

@@ -122,6 +122,10 @@ class VehicleEstimate:
     known well enough for the slip it measured), else ``None``."""
     phase: str = "braking"
     """"braking", or "traction" for an acceleration (:mod:`service.core.traction`)."""
+    speed_error_mps: float | None = None
+    """On the ground-speed observer: the speed error the brake's bridge found at its end and
+    the slips were corrected for, m/s (positive: the observer's speed was too high); ``None``
+    without an observer or when no bridge came (:class:`service.core.ground_speed.SpeedBridge`)."""
 
 
 def wheel_ratios(

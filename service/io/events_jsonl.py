@@ -20,7 +20,11 @@ when not plausible), ``problem_kind`` (``demand``/``slope``/``spread``), ``unsta
 ``calibration_admitted``, ``k_star_before``, ``k_star_after`` (main tier), ``tyre_change``
 (the change detector restarted the reference), ``per_wheel`` (wheel → {k, k_ref, k_light,
 demand, unstable}), ``tiers`` (µcut → {ratio, k, k_ref}: the fused evidence of each tier,
-whatever the verdict's basis; null where no wheel had a fit), ``qualifier``, ``n_points``.
+whatever the verdict's basis; null where no wheel had a fit), ``qualifier``, ``n_points``,
+``withheld`` (why a ratio verdict was withheld although the fit exists — the ground speed's
+uncertainty, an uncalibrated traction reference — else null), ``speed_error_mps`` (on the
+ground-speed observer: the speed error found at the end of the brake, the slips having been
+corrected for it; null otherwise), ``phase`` (``braking``/``traction``).
 """
 
 from __future__ import annotations
@@ -103,6 +107,7 @@ def vehicle_event_dict(record: VehicleRecord, qualifier: Qualifier) -> dict[str,
         "problem": e.problem,
         "problem_kind": e.problem_kind,
         "withheld": e.withheld,
+        "speed_error_mps": _num(e.speed_error_mps),
         "phase": e.phase,
         "unstable_wheels": [w.upper() for w in e.unstable_wheels],
         "calibration_admitted": record.calibration_admitted,
