@@ -35,6 +35,13 @@ prediction runs to every measurement's timestamp. Without a fresh accelerometer 
 observer only follows the measurements (acceleration unknown: large process noise), and while
 nothing is trusted its uncertainty grows until braking verdicts are withheld.
 
+After a brake, the wheels' first trusted speeds say how far the speed carried through it had
+drifted: :class:`GroundSpeedSource` sums the filter's corrections over
+:data:`BRIDGE_SETTLE_S` into a :class:`SpeedBridge`, and the estimator, which holds the brake's
+fit until then, forms its slips again with that error taken out linearly through the brake
+(the two ends of a fixed-interval smoother; :meth:`FrictionEstimator._apply_bridge
+<service.core.estimator.FrictionEstimator._apply_bridge>`).
+
 Deterministic: the same calls in the same order give the same estimates.
 """
 
