@@ -4,9 +4,13 @@
 
 Per-sample cost of ``FrictionEstimator.update`` (four wheels, OFD length 40) for one and two
 braked wheels, on a synthetic drive of crescendo brakes; floors: a bare Python loop passing the
-same arguments to a no-op, and the 40-tap streaming FIR alone. Then the time of a 100-tap OFD
-design (the convex solve, cvxpy already imported). Medians over repeats; ratios to the floor.
-Targets: ≤ 10 µs per sample; 100-tap design < 0.5 s.
+same arguments to a no-op, and the 40-tap streaming FIR alone. Then the matrix of one, two and
+four braked wheels with the ground-speed observer on (no reference wheel: the observer's speed,
+as the frame processor feeds it) and off (reference wheels rl, rr; with four braked wheels a
+separate ground speed), timed interleaved with the FIR floor so that machine load hits them
+alike. Then the time of a 100-tap OFD design (the convex solve, cvxpy already imported).
+Medians over repeats; ratios to the floor. Targets: ≤ 10 µs per sample and ≤ 3× the FIR alone
+(four braked wheels, observer on); 100-tap design < 0.5 s.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import json
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -113,10 +118,96 @@ def bench_observer(cfg: EstimatorConfig, taps: tuple[float, ...], repeats: int
     return {"samples": n, "update_us": per * 1e6, "samples_per_s": 1.0 / per}
 
 
+SHARES = {
+    1: {"fl": 1.0},
+    2: {"fl": 0.5, "fr": 0.5},
+    4: {"fl": 0.35, "fr": 0.35, "rl": 0.15, "rr": 0.15},
+}
+"""Brake shares of the matrix's one, two and four braked wheels."""
+
+
+def _matrix_config(base: EstimatorConfig, n_braked: int, observer: bool) -> EstimatorConfig:
+    shares = SHARES[n_braked]
+    refs: list[str] = [] if observer or n_braked == 4 else ["rl", "rr"]
+    return base.model_copy(update={
+        "braking": BrakingConfig(braked_wheels=list(shares), brake_share=shares),
+        "velocity": VelocityConfig(reference_wheels=refs),
+    })
+
+
+def bench_matrix(taps: tuple[float, ...], repeats: int) -> dict[str, dict[str, float]]:
+    """One, two and four braked wheels, observer on and off, interleaved with the FIR floor."""
+    from service.core.ground_speed import make_ground_speed_source
+
+    base = EstimatorConfig()
+    samples = _samples(base, 6)
+    n = len(samples)
+    period = base.sampling.period_s
+    accel = [0.0]
+    for (_, a), (_, b) in itertools.pairwise(samples):
+        accel.append(((b[2] + b[3]) - (a[2] + a[3])) / (2.0 * period))
+
+    def with_observer(cfg: EstimatorConfig) -> Callable[[], None]:
+        def run() -> None:
+            est = FrictionEstimator(cfg, taps)
+            source = make_ground_speed_source(cfg)
+            update = est.update
+            on_accel = source.on_accel
+            on_wheels = source.on_wheels
+            for (t, w), a in zip(samples, accel, strict=True):
+                on_accel(t, a)
+                g = on_wheels(t, w, None, None)  # type: ignore[arg-type]
+                if g is None:
+                    update(t, w)
+                else:
+                    update(t, w, g.v_mps, False, t, g.sigma_mps)
+        return run
+
+    def without_observer(cfg: EstimatorConfig) -> Callable[[], None]:
+        separate = not cfg.velocity.reference_wheels
+
+        def run() -> None:
+            est = FrictionEstimator(cfg, taps)
+            update = est.update
+            if separate:  # a ground-speed sensor: the undisturbed rear wheels' mean
+                for t, w in samples:
+                    update(t, w, 0.5 * (w[2] + w[3]))
+            else:
+                for t, w in samples:
+                    update(t, w)
+        return run
+
+    def fir() -> None:
+        f = StreamingFIR(taps)
+        push = f.push
+        for _t, w in samples:
+            push(w[2])
+
+    fns: dict[str, Callable[[], None]] = {"fir_only": fir}
+    for nb in (1, 2, 4):
+        fns[f"{nb}_braked_observer"] = with_observer(_matrix_config(base, nb, True))
+        fns[f"{nb}_braked_no_observer"] = without_observer(_matrix_config(base, nb, False))
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append((time.perf_counter() - start) / n)
+    fir_s = statistics.median(times["fir_only"])
+    out: dict[str, dict[str, float]] = {"fir_only": {"us": fir_s * 1e6, "samples": n}}
+    for name, ts in times.items():
+        if name != "fir_only":
+            med = statistics.median(ts)
+            out[name] = {"us": med * 1e6, "ratio_to_fir": med / fir_s, "samples": n}
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--no-design", action="store_true",
+                        help="skip the 100-tap design timing (per-sample rows only)")
     args = parser.parse_args()
 
     results: dict[str, object] = {}
@@ -138,16 +229,18 @@ def main() -> int:
         "velocity": VelocityConfig(reference_wheels=[]),
     })
     results["four_wheels_observer"] = bench_observer(four, design.taps, args.repeats)
-    design_times = [design_ofd(100, 2e-4, 0.04).solve_time_s for _ in range(args.repeats)]
-    wall = []
-    for _ in range(3):
-        start = time.perf_counter()
-        design_ofd(100, 2e-4, 0.04)
-        wall.append(time.perf_counter() - start)
-    results["design_100_taps"] = {
-        "solve_median_s": statistics.median(design_times),
-        "call_median_s": statistics.median(wall),
-    }
+    results["matrix"] = bench_matrix(design.taps, args.repeats)
+    if not args.no_design:
+        design_times = [design_ofd(100, 2e-4, 0.04).solve_time_s for _ in range(args.repeats)]
+        wall = []
+        for _ in range(3):
+            start = time.perf_counter()
+            design_ofd(100, 2e-4, 0.04)
+            wall.append(time.perf_counter() - start)
+        results["design_100_taps"] = {
+            "solve_median_s": statistics.median(design_times),
+            "call_median_s": statistics.median(wall),
+        }
     if args.json:
         print(json.dumps(results, indent=2))
         return 0
@@ -164,6 +257,15 @@ def main() -> int:
     assert isinstance(r, dict)
     print(f"four_wheels_observer: {r['update_us']:6.2f} us/sample median (observer + estimator, "
           f"{r['samples']} samples)")
+    m = results["matrix"]
+    assert isinstance(m, dict)
+    print(f"matrix (interleaved; 40-tap FIR alone {m['fir_only']['us']:.2f} us/sample):")
+    for name, row in m.items():
+        if name != "fir_only":
+            print(f"  {name:22s}: {row['us']:6.2f} us/sample median "
+                  f"({row['ratio_to_fir']:.1f}x the FIR)")
+    if args.no_design:
+        return 0
     d = results["design_100_taps"]
     assert isinstance(d, dict)
     print(

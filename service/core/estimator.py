@@ -259,6 +259,11 @@ class FrictionEstimator:
             self.traction = TractionEstimator(config, driven, self._delay)
         self._traction_idx = driven if self.traction is not None else ()
         self._n_braked = len(self.channels)
+        # Per sample: the wheels read (braked ones in channel order, then the driven ones for
+        # traction), the braked wheels' delay lines and their loads' indices.
+        self._sample_idx = tuple(ch.index for ch in self.channels) + self._traction_idx
+        self._delays = tuple(ch.delay for ch in self.channels)
+        self._load_idx = tuple(ch.index for ch in self.channels)
         self._high_at: float | None = None
         """End of the latest braking verdict that found the road HIGH (``None`` once a
         REDUCED/LOW verdict followed): accelerations soon after it calibrate traction."""
@@ -424,19 +429,11 @@ class FrictionEstimator:
             return None
         self._sigma_rel = velocity_sigma_mps / v if v > self._min_speed else math.inf
         self._observed = velocity_sigma_mps > 0.0
-        braked = []
-        for ch in self.channels:
-            w = wheel_speeds_mps[ch.index]
+        braked = [wheel_speeds_mps[i] for i in self._sample_idx]
+        for w in braked:
             if not (w >= 0.0 and w < MAX_SPEED_MPS):
                 self._reject(t_s, "bad_wheel_speed")
                 return None
-            braked.append(w)
-        for i in self._traction_idx:
-            w = wheel_speeds_mps[i]
-            if not (w >= 0.0 and w < MAX_SPEED_MPS):
-                self._reject(t_s, "bad_wheel_speed")
-                return None
-            braked.append(w)
         v_prev = self._v_prev
         grid_t0 = self._grid_t0
         if v_prev is None or t_prev is None or grid_t0 is None:
@@ -503,12 +500,11 @@ class FrictionEstimator:
         # a speed sent at half the wheel rate.
         v += self._a_last * v_age
         self._v_delay.append(v)
-        nb = self._n_braked
-        for ch, w in zip(self.channels, braked[:nb], strict=True):
-            ch.delay.append(w)
+        for delay, w in zip(self._delays, braked, strict=False):  # braked wheels first
+            delay.append(w)
         traction = self.traction
         if traction is not None:
-            traction.push(braked[nb:])
+            traction.push(braked[self._n_braked:])
         smoother = self._smoother
         v_smooth = smoother.push(v) if smoother is not None else None
         dv = self._ofd.push(v)
@@ -539,34 +535,37 @@ class FrictionEstimator:
         slips: list[float | None] = []
         mus: list[float] = []
         wheels: list[float] = []
+        rest = 1.0 - frac
+        min_speed = self._min_speed
+        any_active = False
+        stable = True
         for ch in self.channels:
-            wd = frac * ch.delay[0] + (1.0 - frac) * ch.delay[1]
-            slip = wheel_slip(wd, vd, self._min_speed)
+            delay = ch.delay
+            wd = frac * delay[0] + rest * delay[1]
+            slip = wheel_slip(wd, vd, min_speed)
             mu = ch.share * force / loads[ch.index]
             if trace is not None:
                 slips.append(slip)
                 mus.append(mu)
                 wheels.append(wd)
+            tracker = ch.tracker
             if slip is None:  # too slow for a meaningful slip
-                result = ch.tracker.end(EndReason.LOW_SPEED)
+                result = tracker.end(EndReason.LOW_SPEED)
             else:
-                result = ch.tracker.update(t_point, mu, slip)
+                result = tracker.update(t_point, mu, slip)
             if result is not None:
                 self._finish(ch, result)
-        any_active = False
-        stable = True
-        for ch in self.channels:
-            if ch.tracker.active:
+            if tracker.active:  # final for this sample: _finish does not touch the tracker
                 any_active = True
-                if ch.tracker.unstable:
+                if tracker.unstable:
                     stable = False
         if any_active:
             # Vehicle demand: braking force over the braked wheels' load, held for three
             # samples while every wheel is stable. It is at most the most utilised wheel's
             # |µ|, whatever the brake shares, so it is a safe proof of µmax.
             mu_total = 0.0
-            for ch in self.channels:
-                mu_total += loads[ch.index]
+            for i in self._load_idx:
+                mu_total += loads[i]
             mu_total = -force / mu_total
             # σ/v up to the instant the demand first reaches each tier's µcut (the fit there
             # is what the tier's verdict reads; later points do not enter it).

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from service.config import WHEELS, EstimatorConfig
 
@@ -102,9 +103,9 @@ class ObserverSettings:
     max_rejections: int = 50
 
 
-@dataclass(frozen=True, slots=True)
-class GroundSpeedEstimate:
-    """The observer's ground speed at one instant.
+class GroundSpeedEstimate(NamedTuple):
+    """The observer's ground speed at one instant (immutable; a named tuple because one is
+    made per wheel sample, and a frozen dataclass costs three times as much to build).
 
     Attributes:
         t_s: the instant, s (frame time base).
@@ -138,6 +139,7 @@ class GroundSpeedObserver:
         self._q_rate = s.bias_rate_walk_mps3_per_sqrt_s**2
         self._q_unknown = s.unknown_accel_mps2**2
         self._latency = s.accel_latency_s
+        self._max_age = s.max_accel_age_s
         self.reset()
 
     def reset(self) -> None:
@@ -170,7 +172,7 @@ class GroundSpeedObserver:
 
     def _accel(self, t: float) -> float | None:
         a_m = self._a_m
-        if a_m is None or not -1e-9 <= t - self._a_t <= self.settings.max_accel_age_s:
+        if a_m is None or not -1e-9 <= t - self._a_t <= self._max_age:
             return None
         return a_m
 
@@ -375,6 +377,17 @@ class GroundSpeedSource:
         self._driven = frozenset(settings.driven)
         self._undriven = tuple(i for i in range(4) if i not in self._driven)
         self._untrusted_until = -math.inf
+        # The trust rule depends on which wheels have a value, whether the brake hold is on and
+        # whether the powertrain drives: 64 cases, tabled once rather than decided per sample.
+        noise = observer.wheel_noise_mps
+        self._trust_table: list[_Trusted | None] = []
+        for finite in range(16):
+            for braked_now in (False, True):
+                for driving in (False, True):
+                    idx = self._trusted_wheels(finite, braked_now, driving)
+                    self._trust_table.append(None if not idx else _Trusted(
+                        idx, tuple(i for i in idx if i < 2), tuple(i for i in idx if i >= 2),
+                        noise / math.sqrt(len(idx))))
         self.last: GroundSpeedEstimate | None = None
         """The estimate at the latest wheel sample."""
 
@@ -388,9 +401,10 @@ class GroundSpeedSource:
         """An accelerometer value, m/s² forward positive (sign and unit already applied)."""
         self.observer.on_accel(t_s, accel_mps2)
 
-    def _advanced(self, z: float, age_s: float) -> float:
-        """``z`` measured ``age_s`` before the observer's latest state, advanced to it."""
-        a = self.observer.acceleration()
+    @staticmethod
+    def _advanced(z: float, age_s: float, a: float) -> float:
+        """``z`` measured ``age_s`` before the observer's latest state, advanced to it with the
+        acceleration ``a`` in use there (NaN: none)."""
         return z if a != a else z + a * age_s
 
     def on_sensor_speed(self, t_s: float, speed_mps: float) -> None:
@@ -403,7 +417,8 @@ class GroundSpeedSource:
         obs = self.observer
         if obs.started:
             obs.advance(t_s)
-        obs.measure(t_s, self._advanced(speed_mps, s.gnss_latency_s), s.gnss_noise_mps)
+        obs.measure(t_s, self._advanced(speed_mps, s.gnss_latency_s, obs.acceleration()),
+                    s.gnss_noise_mps)
 
     def on_wheels(
         self,
@@ -419,7 +434,8 @@ class GroundSpeedSource:
         obs = self.observer
         if obs.started:
             obs.advance(t_s)
-        accel = obs.acceleration() if obs.started else math.nan
+        started = obs.started  # the advance restarts the observer on a time base going back
+        accel = obs.acceleration() if started else math.nan
         if braking is None:
             braking = accel == accel and accel < -s.brake_decel_mps2
         if driving is None:
@@ -427,32 +443,53 @@ class GroundSpeedSource:
         if braking:
             self._untrusted_until = t_s + BRAKE_RELEASE_HOLD_S
         braked_now = t_s < self._untrusted_until
-        usable = [i for i in range(4) if wheels_mps[i] == wheels_mps[i]
-                  and not (braked_now and i in self._braked)]
-        undriven = [i for i in usable if i not in self._driven]
-        trusted = undriven if undriven or driving else usable
+        w = wheels_mps
+        finite = (w[0] == w[0]) + 2 * (w[1] == w[1]) + 4 * (w[2] == w[2]) + 8 * (w[3] == w[3])
+        trusted = self._trust_table[4 * finite + 2 * braked_now + bool(driving)]
         used = False
-        if trusted:
-            z = self._axle_mean(wheels_mps, trusted)
+        if trusted is not None:
+            z = self._axle_mean(w, trusted)
             if z is not None:
-                noise = obs.settings.wheel_noise_mps / math.sqrt(len(trusted))
-                used = obs.measure(t_s, self._advanced(z, s.wheel_lag_s), noise)
+                # Before a first measurement the acceleration is not taken as known above, but
+                # the offset-free accelerometer still advances the wheels' mean.
+                a = accel if started else obs.acceleration()
+                used = obs.measure(t_s, self._advanced(z, s.wheel_lag_s, a), trusted.noise_mps)
         est = obs.estimate(t_s, used)
         self.last = est
         return est
 
+    def _trusted_wheels(self, finite: int, braked_now: bool, driving: bool) -> tuple[int, ...]:
+        """The wheels whose mean is the ground speed: of those with a value (bit i of
+        ``finite``), not the braked ones while the brake hold is on, and the undriven ones if
+        there are any or the powertrain drives (a driven wheel carries the traction slip of
+        cruising)."""
+        usable = [i for i in range(4) if finite >> i & 1
+                  and not (braked_now and i in self._braked)]
+        undriven = [i for i in usable if i not in self._driven]
+        return tuple(undriven if undriven or driving else usable)
+
     @staticmethod
-    def _axle_mean(wheels: tuple[float, float, float, float], idx: list[int]) -> float | None:
-        """Mean speed of the wheels ``idx``; ``None`` when the front and rear axles disagree."""
-        front = [wheels[i] for i in idx if i < 2]
-        rear = [wheels[i] for i in idx if i >= 2]
+    def _axle_mean(wheels: tuple[float, float, float, float], trusted: _Trusted) -> float | None:
+        """Mean speed of the trusted wheels; ``None`` when the front and rear axles disagree."""
+        front, rear = trusted.front, trusted.rear
         if front and rear:
-            vf = sum(front) / len(front)
-            vr = sum(rear) / len(rear)
+            vf = sum([wheels[i] for i in front]) / len(front)
+            vr = sum([wheels[i] for i in rear]) / len(rear)
             rel, absolute = AXLE_AGREEMENT
             if abs(vf - vr) > rel * max(vf, vr) + absolute:
                 return None
-        return sum(wheels[i] for i in idx) / len(idx)
+        idx = trusted.wheels
+        return sum([wheels[i] for i in idx]) / len(idx)
+
+
+class _Trusted(NamedTuple):
+    """One case of the trust rule: the trusted wheels, those of each axle, and the noise of
+    their mean, m/s."""
+
+    wheels: tuple[int, ...]
+    front: tuple[int, ...]
+    rear: tuple[int, ...]
+    noise_mps: float
 
 
 def make_ground_speed_source(config: EstimatorConfig) -> GroundSpeedSource:

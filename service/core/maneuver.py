@@ -62,14 +62,24 @@ class ManeuverTracker:
     """Segments one wheel's (t, µ, s) stream into braking maneuvers."""
 
     __slots__ = (
-        "_active", "_cut_reached", "_demand", "_history", "_k_cut", "_k_light", "_last_t",
-        "_light_cut", "_mcfg", "_mu1", "_mu2", "_n", "_points", "_released_since", "_rls",
+        "_active", "_cut_reached", "_demand", "_end_hold", "_end_mu", "_history", "_k_cut",
+        "_k_light", "_last_t", "_light_cut", "_max_duration", "_max_rate", "_max_slip", "_mcfg",
+        "_mu1", "_mu2", "_mu_cut", "_n", "_points", "_released_since", "_rls", "_start_mu",
         "_t_start", "_unstable", "wheel",
     )
 
     def __init__(self, wheel: Wheel, maneuver: ManeuverConfig, rls: RLSConfig) -> None:
         self.wheel = wheel
         self._mcfg = maneuver
+        # The thresholds, read per point (the configuration is frozen): negated where the
+        # comparison is with a braking µ or slip (negation is exact).
+        self._start_mu = -maneuver.start_mu
+        self._end_mu = -maneuver.end_mu
+        self._end_hold = maneuver.end_hold_s
+        self._max_slip = -maneuver.max_slip
+        self._max_rate = maneuver.max_slip_rate_per_s
+        self._mu_cut = maneuver.mu_cut
+        self._max_duration = maneuver.max_duration_s
         # A light tier at or beyond µcut would never be read first: off then.
         light = maneuver.light_mu_cut
         self._light_cut = light if light is not None and light < maneuver.mu_cut else math.inf
@@ -153,19 +163,18 @@ class ManeuverTracker:
 
         Returns the finished maneuver when this point ends one, else ``None``.
         """
-        cfg = self._mcfg
         if not self._active:
-            if mu > -cfg.start_mu:
+            if mu > self._start_mu:
                 return None
             self._clear()
             self._active = True
             self._t_start = t_s
             self._last_t = t_s
             self._rls.reset()
-        elif mu > -cfg.end_mu:
+        elif mu > self._end_mu:
             if self._released_since is None:
                 self._released_since = t_s
-            if t_s - self._released_since >= cfg.end_hold_s:
+            if t_s - self._released_since >= self._end_hold:
                 return self.end(EndReason.RELEASED)
             return None
         else:
@@ -173,11 +182,11 @@ class ManeuverTracker:
 
         history = self._history
         if not self._unstable:
-            if slip < -cfg.max_slip:
+            if slip < self._max_slip:
                 self._unstable = True
             elif len(history) == RATE_WINDOW:
                 t_old, s_old = history[0]
-                if (s_old - slip) > cfg.max_slip_rate_per_s * (t_s - t_old):
+                if (s_old - slip) > self._max_rate * (t_s - t_old):
                     self._unstable = True
         history.append((t_s, slip))
         self._last_t = t_s
@@ -194,9 +203,9 @@ class ManeuverTracker:
                 self._points.append((mu, slip))
                 if self._k_light is None and demand >= self._light_cut:
                     self._k_light = self._rls.estimate()
-                if demand >= cfg.mu_cut:
+                if demand >= self._mu_cut:
                     self._cut_reached = True
                     self._k_cut = self._rls.estimate()
-        if t_s - self._t_start > cfg.max_duration_s:
+        if t_s - self._t_start > self._max_duration:
             return self.end(EndReason.TIMEOUT)
         return None

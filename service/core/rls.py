@@ -48,8 +48,8 @@ class RLSSlipSlope:
     """
 
     __slots__ = (
-        "_lam", "_min_points", "_min_span", "_mu_max", "_mu_min", "_n", "_p0", "_p11",
-        "_p12", "_p22", "_rss", "_t1", "_t2",
+        "_inv_lam", "_lam", "_min_points", "_min_span", "_mu_max", "_mu_min", "_n", "_p0",
+        "_p0_twice", "_p11", "_p12", "_p22", "_rss", "_t1", "_t2",
     )
 
     def __init__(
@@ -64,7 +64,9 @@ class RLSSlipSlope:
         if not initial_covariance > 0.0:
             raise ValueError("initial_covariance must be > 0")
         self._lam = forgetting_factor
+        self._inv_lam = 1.0 / forgetting_factor
         self._p0 = initial_covariance
+        self._p0_twice = 2 * initial_covariance
         self._min_points = min_points
         self._min_span = min_mu_span
         self.reset()
@@ -91,25 +93,26 @@ class RLSSlipSlope:
         if not (math.isfinite(mu) and math.isfinite(slip)):
             return
         p11, p12, p22 = self._p11, self._p12, self._p22
+        lam = self._lam
         # Gain g = P·φ / (λ + φᵀPφ), φ = [µ, 1].
         pf1 = p11 * mu + p12
         pf2 = p12 * mu + p22
-        denom = self._lam + mu * pf1 + pf2
+        denom = lam + mu * pf1 + pf2
         g1 = pf1 / denom
         g2 = pf2 / denom
         err = slip - (self._t1 * mu + self._t2)
         self._t1 += g1 * err
         self._t2 += g2 * err
         # Residual sum of squares, updated from the a-priori error (exact for λ = 1).
-        self._rss = self._rss * self._lam + err * err * self._lam / denom
+        self._rss = self._rss * lam + err * err * lam / denom
         # P ← (P − g·φᵀP)/λ written on the symmetric entries only, so P stays symmetric.
-        inv_lam = 1.0 / self._lam
+        inv_lam = self._inv_lam
         p11 = (p11 - g1 * pf1) * inv_lam
         p12 = (p12 - g1 * pf2) * inv_lam
         p22 = (p22 - g2 * pf2) * inv_lam
         # Guard positive definiteness against round-off (and wind-up with λ < 1 and no
         # excitation): restart the covariance if it loses definiteness or grows past P₀.
-        if p11 <= 0.0 or p22 <= 0.0 or p11 * p22 - p12 * p12 <= 0.0 or p11 + p22 > 2 * self._p0:
+        if p11 <= 0.0 or p22 <= 0.0 or p11 * p22 - p12 * p12 <= 0.0 or p11 + p22 > self._p0_twice:
             p11, p12, p22 = self._p0, 0.0, self._p0
         self._p11, self._p12, self._p22 = p11, p12, p22
         self._n += 1
