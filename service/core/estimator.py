@@ -454,9 +454,10 @@ class FrictionEstimator:
             period = self._period
             w_prev = self._w_prev
             age_prev = self._age_prev
+            last = t_s + self._grid_eps
             while True:
                 tg = grid_t0 + (self._grid_n + 1) * period
-                if tg > t_s + self._grid_eps:
+                if tg > last:
                     break
                 self._grid_n += 1
                 emitted += 1

@@ -27,10 +27,13 @@ class StreamingFIR:
     """Applies taps ``w`` to the newest ``m`` samples: yₙ = Σᵢ wᵢ·xₙ₋ᵢ.
 
     The ring buffer is stored twice in a row (positions i and i + m), so the newest m samples
-    are always one contiguous slice and each output is a single dot product of m terms.
+    are always one contiguous slice and each output is a single dot product of m terms. The m
+    slices are views made once (they see every write to the buffer), and the product is the
+    taps' ``dot`` of one: the same BLAS dot as ``taps @ slice``, without making a slice and
+    without the matmul dispatch per sample.
     """
 
-    __slots__ = ("_buf", "_count", "_head", "_lag", "_len", "_taps_rev")
+    __slots__ = ("_buf", "_count", "_dot", "_head", "_lag", "_len", "_taps_rev", "_windows")
 
     def __init__(self, taps: Sequence[float], lag_samples: float = 0.0) -> None:
         if len(taps) < 1:
@@ -40,6 +43,9 @@ class StreamingFIR:
         # Reversed taps line up with the buffer, which is stored oldest-first.
         self._taps_rev = np.asarray(taps, dtype=np.float64)[::-1].copy()
         self._buf = np.zeros(2 * self._len)
+        # Window h holds the newest m samples, oldest first, when the oldest is at h.
+        self._windows = [self._buf[h : h + self._len] for h in range(self._len)]
+        self._dot = self._taps_rev.dot
         self._head = 0
         self._count = 0
 
@@ -79,4 +85,4 @@ class StreamingFIR:
             if self._count < self._len:
                 return None
         # Oldest sample is at `head`; the slice [head, head+m) is oldest → newest.
-        return float(self._taps_rev @ buf[head : head + self._len])
+        return float(self._dot(self._windows[head]))

@@ -140,6 +140,8 @@ class GroundSpeedObserver:
         self._q_unknown = s.unknown_accel_mps2**2
         self._latency = s.accel_latency_s
         self._max_age = s.max_accel_age_s
+        self._gate = s.gate_sigmas
+        self._max_rejections = s.max_rejections
         self.reset()
 
     def reset(self) -> None:
@@ -251,18 +253,18 @@ class GroundSpeedObserver:
             self._rejections = 0
             self.updates += 1
             return True
-        self._predict(t_s)
+        if t_s != self._t:  # a wheel sample has run the prediction to its instant already
+            self._predict(t_s)
         # The state is the speed of t − latency (the accelerometer's lag): delay z to it.
         a_m = self._accel(t_s)
         lead = 0.0 if a_m is None else (a_m - self._b) * self._scale * self._latency
         innovation = speed_mps - lead - self._v
         s = self._pvv + r
-        gate = self.settings.gate_sigmas
         spread = math.sqrt(s + self._sys * self._sys)
-        if abs(innovation) > gate * spread:
+        if abs(innovation) > self._gate * spread:
             self.rejected += 1
             self._rejections += 1
-            if self._rejections >= self.settings.max_rejections:
+            if self._rejections >= self._max_rejections:
                 self._started = False  # lost track: the next measurement starts afresh
             return False
         self._rejections = 0
