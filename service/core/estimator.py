@@ -264,6 +264,8 @@ class FrictionEstimator:
         self._sample_idx = tuple(ch.index for ch in self.channels) + self._traction_idx
         self._delays = tuple(ch.delay for ch in self.channels)
         self._load_idx = tuple(ch.index for ch in self.channels)
+        self._lanes = tuple((ch, ch.delay, ch.share, ch.index, ch.tracker)
+                            for ch in self.channels)
         self._high_at: float | None = None
         """End of the latest braking verdict that found the road HIGH (``None`` once a
         REDUCED/LOW verdict followed): accelerations soon after it calibrate traction."""
@@ -540,16 +542,14 @@ class FrictionEstimator:
         min_speed = self._min_speed
         any_active = False
         stable = True
-        for ch in self.channels:
-            delay = ch.delay
+        for ch, delay, share, index, tracker in self._lanes:
             wd = frac * delay[0] + rest * delay[1]
             slip = wheel_slip(wd, vd, min_speed)
-            mu = ch.share * force / loads[ch.index]
+            mu = share * force / loads[index]
             if trace is not None:
                 slips.append(slip)
                 mus.append(mu)
                 wheels.append(wd)
-            tracker = ch.tracker
             if slip is None:  # too slow for a meaningful slip
                 result = tracker.end(EndReason.LOW_SPEED)
             else:

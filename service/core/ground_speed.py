@@ -434,9 +434,9 @@ class GroundSpeedSource:
         not mapped or stale, then inferred from the acceleration)."""
         s = self.settings
         obs = self.observer
-        if obs.started:
+        if obs._started:
             obs.advance(t_s)
-        started = obs.started  # the advance restarts the observer on a time base going back
+        started = obs._started  # the advance restarts the observer on a time base going back
         accel = obs.acceleration() if started else math.nan
         if braking is None:
             braking = accel == accel and accel < -s.brake_decel_mps2
