@@ -145,3 +145,30 @@ def test_benchmark_matrix_runs() -> None:
     assert set(rows) == {"fir_only"} | {f"{n}_braked_{o}" for n in (1, 2, 4)
                                         for o in ("observer", "no_observer")}
     assert all(r["ratio_to_fir"] > 0.0 for k, r in rows.items() if k != "fir_only")
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle", "copy"])
+def test_fir_copies_keep_filtering(how: str) -> None:
+    """The FIR's windows are views of its buffer: a deep copy or a pickled one must give what
+    the original gives from the same point on (copies of the views would never see a write,
+    the finite difference's noise gain read 0 then), and a shallow copy shares the state."""
+    import copy
+    import pickle
+
+    from service.core.fir import StreamingFIR
+
+    rng = np.random.default_rng(3)
+    fir = StreamingFIR([0.5, 0.25, -0.75, 1.0], lag_samples=1.5)
+    for x in rng.normal(size=7):
+        fir.push(float(x))
+    twin = {"deepcopy": copy.deepcopy, "copy": copy.copy,
+            "pickle": lambda f: pickle.loads(pickle.dumps(f))}[how](fir)
+    assert twin.lag_samples == 1.5 and twin.length == 4
+    if how == "copy":
+        return
+    for x in rng.normal(size=9):
+        assert twin.push(float(x)) == fir.push(float(x))
+    twin.reset()
+    fir.reset()
+    outs = [(twin.push(float(x)), fir.push(float(x))) for x in rng.normal(size=6)]
+    assert all(a == b for a, b in outs) and outs[-1][0] is not None

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -43,11 +43,29 @@ class StreamingFIR:
         # Reversed taps line up with the buffer, which is stored oldest-first.
         self._taps_rev = np.asarray(taps, dtype=np.float64)[::-1].copy()
         self._buf = np.zeros(2 * self._len)
+        self._head = 0
+        self._count = 0
+        self._bind()
+
+    def _bind(self) -> None:
         # Window h holds the newest m samples, oldest first, when the oldest is at h.
         self._windows = [self._buf[h : h + self._len] for h in range(self._len)]
         self._dot = self._taps_rev.dot
-        self._head = 0
-        self._count = 0
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Copies and pickles carry the buffer; the windows are views of it and are made anew
+        (copied, they would be arrays of their own that never see a write)."""
+        return {"taps_rev": self._taps_rev, "buf": self._buf, "head": self._head,
+                "count": self._count, "lag": self._lag}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self._taps_rev = state["taps_rev"]
+        self._buf = state["buf"]
+        self._len = len(self._taps_rev)
+        self._head = state["head"]
+        self._count = state["count"]
+        self._lag = state["lag"]
+        self._bind()
 
     @property
     def length(self) -> int:
