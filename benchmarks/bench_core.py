@@ -135,17 +135,30 @@ def _matrix_config(base: EstimatorConfig, n_braked: int, observer: bool) -> Esti
     })
 
 
+def _accelerometer(samples: list[tuple[float, tuple[float, ...]]], period: float,
+                   half: int = 5) -> list[float]:
+    """An accelerometer for the synthetic drive: the free rear wheels' mean differentiated
+    over ±``half`` samples (about 0.03 m/s² of noise, an ESC sensor's order), so that the
+    observer infers braking only during the brakes and measures between them."""
+    v = [0.5 * (w[2] + w[3]) for _, w in samples]
+    out = []
+    for i in range(len(v)):
+        lo, hi = max(0, i - half), min(len(v) - 1, i + half)
+        out.append((v[hi] - v[lo]) / ((hi - lo) * period) if hi > lo else 0.0)
+    return out
+
+
 def bench_matrix(taps: tuple[float, ...], repeats: int) -> dict[str, dict[str, float]]:
-    """One, two and four braked wheels, observer on and off, interleaved with the FIR floor."""
+    """One, two and four braked wheels, observer on and off, interleaved with the FIR floor.
+
+    With the observer, braking is inferred from its acceleration (no brake signal), as on a
+    car whose brake switch is not mapped: between brakes the trusted wheels are measured."""
     from service.core.ground_speed import make_ground_speed_source
 
     base = EstimatorConfig()
     samples = _samples(base, 6)
     n = len(samples)
-    period = base.sampling.period_s
-    accel = [0.0]
-    for (_, a), (_, b) in itertools.pairwise(samples):
-        accel.append(((b[2] + b[3]) - (a[2] + a[3])) / (2.0 * period))
+    accel = _accelerometer(samples, base.sampling.period_s)
 
     def with_observer(cfg: EstimatorConfig) -> Callable[[], None]:
         def run() -> None:
