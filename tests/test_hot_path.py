@@ -30,15 +30,13 @@ class ReferenceSource(GroundSpeedSource):
     """The wheel-trust rule evaluated per sample, as it was written before the table."""
 
     def on_wheels(self, t_s, wheels_mps, braking, driving):  # type: ignore[no-untyped-def]
-        s = self.settings
-        obs = self.observer
+        s, obs = self.settings, self.observer
         if obs.started:
             obs.advance(t_s)
         accel = obs.acceleration() if obs.started else math.nan
-        if braking is None:
-            braking = accel == accel and accel < -s.brake_decel_mps2
-        if driving is None:
-            driving = accel == accel and accel > s.drive_accel_mps2
+        known = accel == accel
+        braking = (known and accel < -s.brake_decel_mps2) if braking is None else braking
+        driving = (known and accel > s.drive_accel_mps2) if driving is None else driving
         if braking:
             self._untrusted_until = t_s + BRAKE_RELEASE_HOLD_S
         braked_now = t_s < self._untrusted_until
