@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -27,10 +27,13 @@ class StreamingFIR:
     """Applies taps ``w`` to the newest ``m`` samples: yₙ = Σᵢ wᵢ·xₙ₋ᵢ.
 
     The ring buffer is stored twice in a row (positions i and i + m), so the newest m samples
-    are always one contiguous slice and each output is a single dot product of m terms.
+    are always one contiguous slice and each output is a single dot product of m terms. The m
+    slices are views made once (they see every write to the buffer), and the product is the
+    taps' ``dot`` of one: the same BLAS dot as ``taps @ slice``, without making a slice and
+    without the matmul dispatch per sample.
     """
 
-    __slots__ = ("_buf", "_count", "_head", "_lag", "_len", "_taps_rev")
+    __slots__ = ("_buf", "_count", "_dot", "_head", "_lag", "_len", "_taps_rev", "_windows")
 
     def __init__(self, taps: Sequence[float], lag_samples: float = 0.0) -> None:
         if len(taps) < 1:
@@ -42,6 +45,27 @@ class StreamingFIR:
         self._buf = np.zeros(2 * self._len)
         self._head = 0
         self._count = 0
+        self._bind()
+
+    def _bind(self) -> None:
+        # Window h holds the newest m samples, oldest first, when the oldest is at h.
+        self._windows = [self._buf[h : h + self._len] for h in range(self._len)]
+        self._dot = self._taps_rev.dot
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Copies and pickles carry the buffer; the windows are views of it and are made anew
+        (copied, they would be arrays of their own that never see a write)."""
+        return {"taps_rev": self._taps_rev, "buf": self._buf, "head": self._head,
+                "count": self._count, "lag": self._lag}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self._taps_rev = state["taps_rev"]
+        self._buf = state["buf"]
+        self._len = len(self._taps_rev)
+        self._head = state["head"]
+        self._count = state["count"]
+        self._lag = state["lag"]
+        self._bind()
 
     @property
     def length(self) -> int:
@@ -79,4 +103,4 @@ class StreamingFIR:
             if self._count < self._len:
                 return None
         # Oldest sample is at `head`; the slice [head, head+m) is oldest → newest.
-        return float(self._taps_rev @ buf[head : head + self._len])
+        return float(self._dot(self._windows[head]))
