@@ -686,3 +686,12 @@ def test_replay_series_is_named_apart_from_estimate_samples(
         assert "this is the per-sample series that replay --series writes" in line
     readme = (REPO / "README.md").read_text()
     assert "--csv samples.csv" not in readme and "--series /tmp/series.csv" in readme
+
+
+def test_simulate_help_names_every_program() -> None:
+    """The help's list of programs (kept apart so that --help imports no simulator) is the
+    simulator's own."""
+    from service.cli.simulate import SCENARIO_NAMES
+    from service.sim.scenario import SCENARIOS
+
+    assert tuple(sorted(SCENARIOS)) == SCENARIO_NAMES

@@ -28,7 +28,7 @@ from service.io.output_stream import GuardedOutput, PartialOutputs, open_text_ou
 from service.io.paths import PathGuard
 
 # service.sim.scenario.SCENARIOS, imported lazily
-SCENARIO_NAMES = ("drift", "fourwheel", "mixed", "swap", "thesis")
+SCENARIO_NAMES = ("drift", "fourwheel", "mixed", "production", "swap", "thesis", "traction")
 
 
 def add_subparser(sub: Any) -> None:
