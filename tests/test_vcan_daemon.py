@@ -52,6 +52,9 @@ REPO = Path(__file__).resolve().parents[1]
 RF_ID = 0x3E0
 WHEEL_ID = 0x0B0
 WATCHDOG_USEC = 2_000_000          # the daemon pings every 1 s
+UNIT_NICE = int(re.search(r"^Nice=(-?\d+)$", (REPO / "systemd" / "roadfriction.service")
+                          .read_text(), re.M).group(1))  # type: ignore[union-attr]
+"""The unit's ``Nice=``, given to the daemon under test as systemd would."""
 FAULT_HOLD_S = 1.0                 # can.fault_hold_s (default)
 MAX_AGE_S = 3.0                    # classifier.max_age_s of the restarted daemon
 MAX_GAP_S = 0.5                    # estimator.sampling.max_gap_s here (default 0.05), see
@@ -225,6 +228,9 @@ class DaemonProcess:
             cwd=REPO, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE, text=True, errors="replace",
         )
+        # As its unit starts it: the unit's Nice= (the one vCPU is shared with the player,
+        # candump and this process; on the gateway with everything else the gateway runs).
+        os.setpriority(os.PRIO_PROCESS, self.proc.pid, UNIT_NICE)
         self.lines: list[tuple[float, str]] = []  # stderr lines with their arrival times
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
