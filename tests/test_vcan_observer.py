@@ -118,10 +118,6 @@ def live(tmp_path_factory: pytest.TempPathFactory, say: Callable[[str], None]
     return cfg, capture
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "open defect: in its one complete VM run the live daemon's frames held one maneuver record "
-    "fewer than the frame path over the delivered frames (HIGH, k 150, demand 0.27); not yet "
-    "explained (docs/roadmap.md)"))
 def test_live_equals_the_frame_path_over_the_delivered_frames(
     live: tuple[Path, list[tuple[float, int, bytes]]], say: Callable[[str], None]
 ) -> None:
