@@ -371,6 +371,24 @@ def wheel_frame(mps: float) -> bytes:
     return struct.pack("<4H", raw, raw, raw, raw)
 
 
+@contextlib.contextmanager
+def bus_priority() -> Iterator[None]:
+    """The calling thread plays the car's bus: it runs above the daemon (its unit's ``Nice=``
+    less 5), because the bus is hardware that never waits for the gateway's CPU — on the test
+    VM's one vCPU a player at the daemon's priority or below falls behind it, and the daemon
+    then sees another drive than the log it is compared with. Linux gives each thread its
+    own nice value; as root (the VM) this can raise it."""
+    tid = threading.get_native_id()
+    old = os.getpriority(os.PRIO_PROCESS, tid)
+    with contextlib.suppress(OSError):  # not permitted: play at the priority there is
+        os.setpriority(os.PRIO_PROCESS, tid, UNIT_NICE - 5)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, tid, old)
+
+
 class Feeder:
     """WheelSpeeds every 10 ms on ``channel`` (constant speed), in a thread; send errors
     (link down, full queue, interface gone) are counted and ridden through."""
@@ -388,6 +406,10 @@ class Feeder:
         self._thread.start()
 
     def _run(self) -> None:
+        with bus_priority():
+            self._play()
+
+    def _play(self) -> None:
         next_t = time.monotonic()
         while not self._stop:
             if self._reopen.is_set():
@@ -484,17 +506,18 @@ def play(bus: can.BusABC, frames: list[can.Message], until_rel_s: float = float(
     was_enabled = gc.isenabled()
     gc.disable()
     try:
-        for msg in frames:
-            rel = msg.timestamp - t0
-            if rel > until_rel_s:
-                break
-            delay = start + rel - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                worst = max(worst, -delay)
-            bus.send(can.Message(arbitration_id=msg.arbitration_id, data=msg.data,
-                                 is_extended_id=msg.is_extended_id))
+        with bus_priority():
+            for msg in frames:
+                rel = msg.timestamp - t0
+                if rel > until_rel_s:
+                    break
+                delay = start + rel - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                else:
+                    worst = max(worst, -delay)
+                bus.send(can.Message(arbitration_id=msg.arbitration_id, data=msg.data,
+                                     is_extended_id=msg.is_extended_id))
     finally:
         if was_enabled:
             gc.enable()
