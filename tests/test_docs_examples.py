@@ -14,8 +14,9 @@ How a page's command is run:
   repository is first on ``PYTHONPATH``;
 - ``/tmp/`` means a fresh directory of the page's own, in the command and in its output, so
   pages and test runs do not share files;
-- a block with a command that reads the RAV4 recording (``../shared/data/comma2k19-rav4/``) is
-  skipped when that folder is absent, and one that uses ``systemd-analyze``, ``jq`` or
+- a block with a command that reads the RAV4 recording (``../shared/data/comma2k19-rav4/``, also
+  through ``examples/toyota_rav4.yaml``, whose DBC is there) is skipped when that folder is
+  absent, and one that uses ``systemd-analyze``, ``jq`` or
   ``log2long`` when that program is not installed.
 
 What may differ, the one marker: ``…`` (U+2026) in an expected line matches any text within
@@ -52,6 +53,8 @@ REPO = Path(__file__).resolve().parents[1]
 PAGES = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]
 SHELL_INFOS = {"sh", "bash", "shell", "console"}
 RAV4 = "../shared/data/comma2k19-rav4/"
+RAV4_READERS = (RAV4, "examples/toyota_rav4.yaml")
+"""What in a command reads the RAV4 recording: its folder, or the configuration that maps it."""
 ANY = "…"
 TIMEOUT_S = 60
 # Programs outside the venv that some examples use (packages systemd, jq, can-utils).
@@ -219,7 +222,7 @@ def test_page_examples_print_what_the_page_says(page: Path, tmp_path: Path,
     failures = []
     for block in blocks:
         text = "\n".join(e.command for e in examples(block))
-        if RAV4 in text and not (REPO / RAV4).is_dir():
+        if any(r in text for r in RAV4_READERS) and not (REPO / RAV4).is_dir():
             continue  # the block reads the RAV4 minute, absent here
         if any(re.search(rf"\b{tool}\b", text) and shutil.which(tool) is None
                for tool in OPTIONAL_TOOLS):
