@@ -18,6 +18,7 @@ import pytest
 from test_vcan_daemon import (
     MAX_GAP_S,
     RF,
+    RF_ID,
     DaemonProcess,
     class_sequence,
     maneuver_records,
@@ -128,11 +129,18 @@ def test_live_equals_the_frame_path_over_the_delivered_frames(
     pipe = build_pipeline(load_config(cfg), cfg, use_state=False)
     proc = pipe.processor
     assert proc.ground_speed is not None and proc.estimator.traction is not None
+    # The frame path gets the live daemon's clock ticks too: a tick at each of its published
+    # frames' instants, between the inputs as the kernel ordered them. Both then sample the
+    # state on one output grid; otherwise the grids start at different instants (the daemon's
+    # first tick, the first input) and a record that lives less than a cycle — a traction
+    # verdict followed at once by a brake's — is seen by one of them only.
     replayed: list[RF] = []
     for t, i, d in capture:
         if i in INPUT_IDS:
             msg = can.Message(timestamp=t, arbitration_id=i, data=d, is_extended_id=False)
             replayed += [RF.decode(f.timestamp, bytes(f.data)) for f in proc.process(msg)]
+        elif i == RF_ID:
+            replayed += [RF.decode(f.timestamp, bytes(f.data)) for f in proc.tick(t)]
     live_frames = rf_frames(capture)
     say(f"observer: live maneuvers {maneuver_records(live_frames)}")
     assert maneuver_records(live_frames) == maneuver_records(replayed)
