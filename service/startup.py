@@ -141,3 +141,46 @@ def build_pipeline(
         start.estimator, mapping, output, fault_hold_s=config.can.fault_hold_s, channel=channel
     )
     return Pipeline(processor, start, mapping, output, (*start.warnings, *warnings))
+
+
+@dataclass(frozen=True)
+class PipelineCheck:
+    """What :func:`check_pipeline` found: the resolved mapping and output, where the filter
+    taps will come from, and the state file the daemon would use."""
+
+    mapping: InputMapping
+    output: OutputSpec
+    taps_source: str
+    """``"cache"``, ``"package"``, or ``"none"``: not found, designed at the first start."""
+    state_path: Path
+    warnings: tuple[str, ...]
+
+
+def check_pipeline(
+    config: Config,
+    config_path: Path | None = None,
+    *,
+    state_path: Path | None = None,
+    tap_cache_dir: Path | None = None,
+) -> PipelineCheck:
+    """Every step of the daemon's :func:`build_pipeline` that can refuse a configuration, and
+    nothing that writes: the mappings, the state file not being an input, the estimator and
+    the frame processor (decoder, encoder) built as the daemon builds them. The taps are only
+    looked up (a design missing from the cache is made at the first start, not here) and the
+    state file is not read. ``check-config`` runs this, so that what it calls valid starts.
+
+    Raises:
+        ConfigError: one line per problem, as the daemon's start would report it.
+    """
+    mapping, output = build_mappings(config, config_path)
+    path = state_path or resolve_path(config_path, config.files.state_file)
+    _refuse_input_as_state(path, [("configuration", config_path),
+                                  ("DBC", mapping.database.path),
+                                  ("output DBC", output.database.path)])
+    cache_dir = tap_cache_dir or resolve_path(config_path, config.files.tap_cache_dir)
+    design, source = TapCache(cache_dir).lookup(config.estimator.differentiator)
+    if design is not None:
+        FrameProcessor(FrictionEstimator(config.estimator, design.taps), mapping, output,
+                       fault_hold_s=config.can.fault_hold_s)
+    warnings = tuple(w for w in (mapping.database.warning, output.database.warning) if w)
+    return PipelineCheck(mapping, output, source, path, warnings)

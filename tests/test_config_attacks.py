@@ -206,6 +206,11 @@ ATTACKS: dict[str, Attack] = {
     "a qualifier value the signal cannot hold": Attack(
         FOUR_WHEEL.replace("ok_raw: [0]", "ok_raw: [0, 9]"),
         "[9] can never be raw values of VehicleSpeedQualifier (0-3)", ("", "")),
+    # -- check-config called valid what the daemon refused ------------------------------------
+    "a value signal with no 'not available'": in_output_dbc(
+        "SlipSlope of RoadFriction has no 'not available' raw value", "BO_ 992 RoadFriction",
+        ('VAL_ 992 SlipSlope 511 "SNA" ;\n', ""),
+        ('GenSigStartValue" SG_ 992 SlipSlope 511;', 'GenSigStartValue" SG_ 992 SlipSlope 0;')),
     "a 200-byte frame": in_vehicle_dbc(
         "WheelSpeeds is 200 bytes long; a CAN or CAN FD frame is", "BO_ 176 WheelSpeeds",
         ("BO_ 176 WheelSpeeds: 8", "BO_ 176 WheelSpeeds: 200")),
@@ -478,3 +483,34 @@ def test_no_valid_configuration_makes_the_pitch_model_expensive() -> None:
         worst = max(worst, math.ceil(0.1 / model._max_step))
     assert valid > 3000
     assert worst <= 150
+
+
+@pytest.mark.parametrize("command", ["check-config", "run"])
+@pytest.mark.parametrize("state", ["c.yaml", "v.dbc"])
+def test_a_state_file_that_is_an_input_is_refused_by_check_config_as_by_run(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str, state: str) -> None:
+    """The daemon sets a corrupt state file aside: one that is its configuration or its DBC
+    is refused at start (78), and ``check-config`` says so too instead of calling it valid."""
+    (tmp_path / "v.dbc").write_text(PROJECT_DBC_TEXT, encoding="cp1252")
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(f"can:\n  dbc: v.dbc\nfiles:\n  state_file: {state}\n")
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    args = {"check-config": ["check-config", cfg],
+            "run": ["run", "--config", cfg, "--duration", "0.5"]}[command]
+    rc = main([str(a) for a in args])
+    err = capsys.readouterr().err
+    assert rc == 78, err
+    assert f"files.state_file: {tmp_path / state} is the same file as the" in err
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+def test_check_config_and_the_daemon_agree_on_every_shipped_configuration(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Each shipped configuration that ``check-config`` calls valid builds the daemon's
+    pipeline (and therefore starts): both run the same checks."""
+    for cfg in (REPO / "config.yaml", *sorted((REPO / "examples").glob("*.yaml"))):
+        if "comma2k19" in cfg.read_text() and not (REPO.parent / "shared" / "data").exists():
+            continue
+        assert main(["check-config", str(cfg)]) == 0, capsys.readouterr().err
+        capsys.readouterr()
+        Daemon(cfg, state_path=tmp_path / "state.json", notifier=Notifier({}))

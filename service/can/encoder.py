@@ -22,16 +22,10 @@ import can
 
 from service.can.checksums import e2e_crc8
 from service.can.counters import AliveCounter
-from service.can.mapping import OutputSignal, OutputSpec
+from service.can.mapping import VALUE_SIGNALS, OutputSignal, OutputSpec
 from service.core.classifier import FrictionClass
 from service.core.estimator import Verdict
 from service.core.qualifier import Qualifier
-from service.errors import ConfigError
-
-VALUE_SIGNALS = (
-    "SlipSlope", "ReferenceSlope", "FrictionDemand", "MuLowerBound", "EstimateAge",
-    "CalibrationFill",
-)
 
 
 class FrameContent(NamedTuple):
@@ -86,11 +80,8 @@ class RoadFrictionEncoder:
     """Builds ``RoadFriction`` payloads: content → raw values → cantools → counter → CRC."""
 
     def __init__(self, spec: OutputSpec) -> None:
-        missing = [n for n in VALUE_SIGNALS if spec.signals[n].sna_raw is None]
-        if missing:
-            raise ConfigError([f"can.output.message: {', '.join(missing)} of {spec.name} "
-                               "have no 'not available' raw value (a VAL_ named SNA, or a "
-                               "GenSigStartValue outside the signal's range)"])
+        # build_output_spec refused a value signal without one (a ConfigError at start)
+        assert all(spec.signals[n].sna_raw is not None for n in VALUE_SIGNALS)
         self.spec = spec
         self.counter = AliveCounter(15)
         self._little = [(n, sig.layout.shift) for n, sig in spec.signals.items()

@@ -606,6 +606,13 @@ OUTPUT_SIGNALS = (
 """Signals the output message must define (their names, as in ``dbc/roadfriction.dbc``)."""
 
 
+VALUE_SIGNALS = (
+    "SlipSlope", "ReferenceSlope", "FrictionDemand", "MuLowerBound", "EstimateAge",
+    "CalibrationFill",
+)
+"""Output signals that carry an estimate: each needs a "not available" raw value, sent when
+there is no estimate (NO_DATA, FAULTY) or the value is not finite."""
+
 RAW_OUTPUT_VALUES = {"RoadFrictionCounter": 14, "FrictionQualifier": 3, "FrictionClass": 4}
 """The largest raw value the encoder writes into each signal set by raw value (the counter
 0-14, the qualifier and class enumerations): the signal must have room for it."""
@@ -658,6 +665,13 @@ def build_output_spec(
                              f"not fit its {lay.mask.bit_length()} bits (0-{lay.mask})"))
             continue
         signals[name] = OutputSignal(lay, lo, hi, sna)
+    missing = [n for n in VALUE_SIGNALS if n in signals and signals[n].sna_raw is None]
+    if missing:
+        problems.append((f"{db.where(msg)}: can.output.message",
+                         f"{', '.join(missing)} of {ocfg.message} "
+                         f"{'has' if len(missing) == 1 else 'have'} no 'not available' raw "
+                         "value (a VAL_ named SNA, or a GenSigStartValue outside the signal's "
+                         "range): the frame could not say that there is no estimate"))
     crc = signals.get("RoadFrictionCrc")
     crc_byte = _crc_byte(crc.layout) if crc is not None else None
     if crc is not None and crc_byte is None:

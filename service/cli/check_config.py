@@ -1,6 +1,7 @@
 """``roadfriction check-config FILE``: validate a configuration — its values and its role
 mapping against the DBC files — and print it resolved, with the kernel CAN filters the daemon
-will install."""
+will install. It runs every check of the daemon's start-up (:func:`service.startup.check_pipeline`):
+what it calls valid, ``run`` and ``replay`` accept."""
 
 from __future__ import annotations
 
@@ -11,8 +12,9 @@ from typing import Any
 
 import yaml
 
-from service.can.mapping import build_mappings, ground_speed_source
+from service.can.mapping import ground_speed_source
 from service.io.config_file import load_config
+from service.startup import check_pipeline
 
 
 def add_subparser(sub: Any) -> None:
@@ -31,13 +33,18 @@ def add_subparser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Validate and print."""
     config = load_config(args.file)
-    mapping, output = build_mappings(config, args.file)
+    check = check_pipeline(config, args.file)
+    mapping, output = check.mapping, check.output
     data = config.model_dump(mode="json")
     filters = mapping.can_filters()
-    warnings = [w for w in (mapping.database.warning, output.database.warning) if w]
+    warnings = list(check.warnings)
+    taps = {"cache": "from the tap cache", "package": "shipped with the package",
+            "none": "not cached: designed at the first start (seconds)"}[check.taps_source]
     if args.json:
         print(json.dumps({"config": data, "can_filters": filters, "warnings": warnings,
-                          "ground_speed": ground_speed_source(config, mapping)}, indent=2))
+                          "ground_speed": ground_speed_source(config, mapping),
+                          "taps": check.taps_source, "state_file": str(check.state_path)},
+                         indent=2))
     else:
         print(f"# {args.file}: valid", flush=True)
         for w in warnings:
@@ -49,5 +56,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"# inputs: {ids}; output: 0x{output.frame_id:X} ({output.name}) every "
               f"{output.cycle_s * 1000:g} ms, E2E data ID 0x{output.data_id:04X}")
         print(f"# {ground_speed_source(config, mapping)}")
+        print(f"# filter taps {taps}; calibration state {check.state_path}")
         print(yaml.safe_dump(data, sort_keys=False), end="")
     return 0
