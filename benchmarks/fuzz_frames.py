@@ -177,7 +177,7 @@ class Oracle:
     _resyncs: int = 0
 
     def __post_init__(self) -> None:
-        self.proc.on_publish = self._on_publish
+        self.proc.on_publish.add(self._on_publish)
 
     def _on_publish(self, frame: can.Message, content: FrameContent) -> None:
         self.check_content(content, f"published content at t={frame.timestamp!r}")
@@ -556,7 +556,7 @@ def fuzz(config: str, frames: int, seed: int, content_every: int = 97) -> RunRes
         nonlocal maneuvers
         maneuvers += 1
 
-    proc.estimator.on_maneuver = count
+    proc.estimator.on_maneuver.add(count)
     gen = Generator(proc, valid_stream(config), random.Random(seed))
     res = RunResult(config, seed)
     start = time.perf_counter()

@@ -76,7 +76,7 @@ def observe(data: Path, config: Path = CONFIG) -> tuple[dict[str, np.ndarray], l
     source = proc.ground_speed
     assert source is not None, f"{config} maps no accelerometer"
     vehicle: list[Any] = []
-    proc.estimator.on_vehicle = vehicle.append
+    proc.estimator.on_vehicle.add(vehicle.append)
     rows: list[tuple[float, float, float, float, float]] = []
     for msg in read_log(data / "bus0.log.gz"):
         proc.process(msg)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from service.can.decoder import MAX_TIMESTAMP_S, InputDecoder, Sample
+from service.can.decoder import MAX_TIMESTAMP_S, InputDecoder
 from service.can.encoder import FrameContent, RoadFrictionEncoder, frame_content
 from service.can.error_frames import decode_error_frame
 from service.can.mapping import InputMapping, OutputSpec
@@ -29,6 +29,7 @@ from service.config import WHEELS
 from service.core.classifier import FrictionClass
 from service.core.estimator import FrictionEstimator, Verdict
 from service.core.ground_speed import GroundSpeedSource, make_ground_speed_source
+from service.core.listeners import Listeners
 from service.core.qualifier import InputHealth, Qualifier, decide_qualifier
 
 MAX_CATCHUP_CYCLES = 100
@@ -109,10 +110,40 @@ class FrameProcessor:
         self._sample_complete = True
         self._has_abs = mapping.brake_message is not None
         self.last_batch: tuple[int, float | None, float | None] = (0, None, None)
-        self.on_sample: Callable[[Sample], None] | None = None
-        """Called with every sample given to the estimator (recording only)."""
-        self.on_publish: Callable[[can.Message, FrameContent], None] | None = None
-        """Called with every published frame and its content."""
+        self._on_publish: Listeners[[can.Message, FrameContent]] = Listeners()
+
+    @property
+    def on_publish(self) -> Listeners[[can.Message, FrameContent]]:
+        """Called with every published frame and its content (``.add`` a listener)."""
+        return self._on_publish
+
+    def continue_from(self, old: FrameProcessor) -> None:
+        """Take over from ``old`` (a reload's new pipeline replacing the running one), so that
+        a receiver sees one sender: the alive counter steps by one across the swap, the cyclic
+        frames keep their grid (or, with a new cycle time, start it at the last frame sent),
+        the verdict in force and the inputs' freshness go on (:meth:`FrictionEstimator.
+        continue_from`, :meth:`InputDecoder.continue_from`), a bus fault still holds, the
+        listeners keep being called and the counts go on. The calibration is carried by the
+        caller (:meth:`FrictionEstimator.restore_calibration`); the filters start afresh, since
+        the new configuration may change them.
+        """
+        self.encoder.counter = old.encoder.counter
+        self._on_publish.take_from(old._on_publish)
+        self.estimator.continue_from(old.estimator)
+        self.decoder.continue_from(old.decoder)
+        self.stats = old.stats
+        self._sample_complete = old._sample_complete
+        self._fault_until = old._fault_until
+        self._external_fault = old._external_fault
+        self._last_class = old._last_class
+        self._last_published_t = old._last_published_t
+        if old._next_due is None:
+            return
+        if self.cycle_s == old.cycle_s:
+            self._grid_t0, self._grid_n, self._next_due = (
+                old._grid_t0, old._grid_n, old._next_due)
+        else:
+            self._restart_grid(old._last_published_t)
 
     # -- input -------------------------------------------------------------------------------
 
@@ -148,8 +179,6 @@ class FrameProcessor:
         )
         if sample is None:
             return out
-        if self.on_sample is not None:
-            self.on_sample(sample)
         w = sample.wheels_mps
         # A needed value "not available" in a fresh frame is missing input, like a timeout.
         complete = not (self._needs_velocity and sample.velocity_mps is None)
@@ -342,6 +371,6 @@ class FrameProcessor:
         st.by_qualifier[qname] = st.by_qualifier.get(qname, 0) + 1
         self._last_class = content.friction_class
         self._last_published_t = t
-        if self.on_publish is not None:
-            self.on_publish(frame, content)
+        if self._on_publish:
+            self._on_publish(frame, content)
         return frame

@@ -168,9 +168,9 @@ class Replayer:
                 deque(maxlen=20000) for _ in cfg.braking.braked_wheels
             ]
             self._n_trace = 0
-            processor.on_publish = self._record_publish
-        est.on_maneuver = self._on_maneuver
-        est.on_vehicle = self._on_vehicle
+            processor.on_publish.add(self._record_publish)
+        est.on_maneuver.add(self._on_maneuver)
+        est.on_vehicle.add(self._on_vehicle)
         if timeseries is not None or record:
             est.trace = self._on_trace
 

@@ -304,7 +304,7 @@ def test_abs_activity_marks_the_maneuver_unstable_and_keeps_it_out_of_calibratio
     for abs_from in (None, 3.8):  # ABS from 90 % of the 2 s ramp (2 s coast first)
         est = make(cfg)
         records: list[VehicleRecord] = []
-        est.on_vehicle = records.append
+        est.on_vehicle.add(records.append)
         for t, w in samples:
             est.update(t, w, None, abs_from is not None and t >= abs_from)
         (rec,) = records

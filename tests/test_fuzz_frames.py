@@ -57,7 +57,7 @@ def windows(name: str) -> tuple[tuple[int, int], ...]:
     40-tap filter to warm up, 0.5 s after its end), so that short examples finish maneuvers."""
     proc = build_processor(name)
     spans: list[tuple[float, float]] = []
-    proc.estimator.on_maneuver = lambda r: spans.append((r.result.t_start, r.result.t_end))
+    proc.estimator.on_maneuver.add(lambda r: spans.append((r.result.t_start, r.result.t_end)))
     stream = valid_stream(name)
     for msg in stream:
         proc.process(msg)

@@ -145,7 +145,7 @@ def offline_verdicts(config: Path, frames: list[can.Message]) -> list[str]:
 
     def on_vehicle(record: VehicleRecord) -> None:
         got.append(record.estimate.friction_class.name)
-    pipe.processor.estimator.on_vehicle = on_vehicle
+    pipe.processor.estimator.on_vehicle.add(on_vehicle)
     pipe.processor.process_all(frames)
     return got
 

@@ -138,7 +138,7 @@ def test_traction_program_gives_traction_events_with_physical_slopes() -> None:
     assert all(a.demand_reached > 0.1 for a in sim.accelerations)
     pipe = build_pipeline(load_config(PRODUCTION), PRODUCTION, use_state=False)
     records: list[Any] = []
-    pipe.processor.estimator.on_vehicle = records.append
+    pipe.processor.estimator.on_vehicle.add(records.append)
     for msg in frames:
         pipe.processor.process(msg)
     traction = [r.estimate for r in records if r.estimate.phase == "traction"]

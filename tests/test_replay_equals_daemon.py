@@ -278,7 +278,7 @@ def daemon(messages: Sequence[can.Message]) -> Outputs:
         verdicts.append(vehicle_event_dict(
             record, proc.qualifier(record.estimate.t_end if now is None else now)))
 
-    proc.estimator.on_vehicle = on_vehicle
+    proc.estimator.on_vehicle.add(on_vehicle)
     for m in messages:
         published += [(f.timestamp, bytes(f.data)) for f in proc.process(m)]
     if messages:

@@ -76,7 +76,7 @@ def _k_of_the_brake(drift_mps: float, bridge: bool) -> float:
     cfg = _one_wheel_on_the_observer()
     est = FrictionEstimator(cfg, taps_for(cfg))
     records: list[VehicleRecord] = []
-    est.on_vehicle = records.append
+    est.on_vehicle.add(records.append)
     samples = list(crescendo(cfg, k=30.0, peak_demand=0.6, t_coast=3.0, noise_mps=0.002,
                              seed=4))
     t_from, t_to = 3.0, 7.0  # the ramp and the release: the stretch the observer bridged
@@ -108,7 +108,7 @@ def test_without_a_bridge_the_brake_goes_out_after_the_wait() -> None:
     est = FrictionEstimator(cfg, taps_for(cfg))
     records: list[tuple[float, VehicleRecord]] = []
     now = [0.0]
-    est.on_vehicle = lambda r: records.append((now[0], r))
+    est.on_vehicle.add(lambda r: records.append((now[0], r)))
     for t, w in crescendo(cfg, k=30.0, peak_demand=0.6, t_coast=3.0, seed=4):
         now[0] = t
         est.update(t, w, 0.5 * (w[2] + w[3]), False, t, 0.02)

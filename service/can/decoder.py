@@ -346,6 +346,30 @@ class InputDecoder:
             return None
         return self._velocity
 
+    def continue_from(self, old: InputDecoder) -> None:
+        """Take over ``old``'s counts and, when the mapping is the same, what it last
+        received (values, reception times, input alive counters), so that a reload does not
+        make fresh inputs look missing until each message is received again. With another
+        mapping the inputs start unseen (NO_DATA until every needed message arrives)."""
+        self.stats = old.stats
+        self.last_integrity_error_t = old.last_integrity_error_t
+        if self.mapping != old.mapping:
+            return
+        for key, state in self._states.items():
+            prev = old._states[key]
+            state.last_rx = prev.last_rx
+            state.counter = prev.counter
+        self._pending = set(old._pending)
+        self._wheels = list(old._wheels)
+        self._velocity = old._velocity
+        self._velocity_ok = old._velocity_ok
+        self.brake_pressed = old.brake_pressed
+        self.brake_pressure_bar = old.brake_pressure_bar
+        self.abs_active = old.abs_active
+        self._last_t = old._last_t
+        self.accel_pedal = old.accel_pedal
+        self.drive_torque_nm = old.drive_torque_nm
+
     def wheels_fresh(self, now: float) -> bool:
         """Every wheel-speed message is fresh at ``now``."""
         return all(self._fresh(self._states[k], now) for k in self._wheel_keys)

@@ -200,8 +200,8 @@ def run(args: argparse.Namespace) -> int:
             feeder.on_end = daemon.stop
             view = LiveView(output, feeder.t0, sys.stdout, truth=[m.to_json() for m in truth],
                             clock=lambda: feeder.last_read, qualifier=processor.qualifier)
-            daemon.on_publish = view.on_frame
-            processor.estimator.on_vehicle = view.wrap(processor.estimator.on_vehicle)
+            daemon.on_publish.add(view.on_frame)
+            processor.estimator.on_vehicle.add(view.on_vehicle)  # after the daemon's own
             print(f"demo: {len(truth)} simulated brakes ({program.name}, seed {args.seed}), "
                   f"{frames[-1].timestamp - feeder.t0:.0f} s of driving at {speed:g}x on a "
                   f"virtual bus; config {config_path}")

@@ -3,8 +3,8 @@ published ``RoadFriction`` frame, one line each, in time order.
 
 Used by ``roadfriction demo`` (with the simulator's truth beside each brake and a score at the
 end) and meant for any front end that watches the daemon's frames. It is fed two callbacks:
-:meth:`LiveView.on_frame` with each published frame (``Daemon.on_publish``) and the wrapper
-:meth:`LiveView.wrap` around the estimator's ``on_vehicle``.
+:meth:`LiveView.on_frame` with each published frame (a listener of ``Daemon.on_publish``) and
+:meth:`LiveView.on_vehicle` with each brake (a listener of the estimator's ``on_vehicle``).
 
 Every line is stamped with simulated (bus) time relative to ``t0``: a frame with its own
 timestamp, a brake with the time its verdict became known (the newest frame the daemon had
@@ -64,15 +64,6 @@ class LiveView:
         self._t = -float("inf")
 
     # -- callbacks ---------------------------------------------------------------------------
-
-    def wrap(self, inner: Callable[[VehicleRecord], None] | None
-             ) -> Callable[[VehicleRecord], None]:
-        """``on_vehicle`` that shows the brake, then calls ``inner`` (the daemon's own)."""
-        def on_vehicle(record: VehicleRecord) -> None:
-            if inner is not None:
-                inner(record)
-            self.on_vehicle(record)
-        return on_vehicle
 
     def on_vehicle(self, record: VehicleRecord) -> None:
         """One brake's fused verdict: a line (and one for an implausible cause)."""

@@ -131,8 +131,8 @@ class Monitor:
         self.started = clock()
         self.view = MonitorView(stream if stream is not None else sys.stdout, self.started,
                                 inputs_every_s)
-        self.processor.on_publish = self._on_publish
-        self.processor.estimator.on_vehicle = self._on_vehicle
+        self.processor.on_publish.add(self._on_publish)
+        self.processor.estimator.on_vehicle.add(self._on_vehicle)
         self._mapping = self.pipeline.mapping
         self._labels = {key: message_label(m.name, m.frame_id, m.is_extended)
                         for key, m in self._mapping.messages.items()}

@@ -42,6 +42,7 @@ from service.core.fusion import (
     wheel_ratios,
 )
 from service.core.ground_speed import DRIVEN_WHEELS, SpeedBridge
+from service.core.listeners import Listeners
 from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker, refit
 from service.core.normal_force import make_load_transfer
 from service.core.reference import TierReference, WheelFactors
@@ -346,10 +347,18 @@ class FrictionEstimator:
         self.samples = 0
         self.trace: Callable[[SampleTrace], None] | None = None
         """Called with every uniform-grid sample when set (recording only; costs time)."""
-        self.on_maneuver: Callable[[ManeuverRecord], None] | None = None
-        """Called with every finished maneuver of every braked wheel when set."""
-        self.on_vehicle: Callable[[VehicleRecord], None] | None = None
-        """Called with every finished vehicle maneuver (the fused estimate) when set."""
+        self._on_maneuver: Listeners[[ManeuverRecord]] = Listeners()
+        self._on_vehicle: Listeners[[VehicleRecord]] = Listeners()
+
+    @property
+    def on_maneuver(self) -> Listeners[[ManeuverRecord]]:
+        """Called with every finished maneuver of every braked wheel (``.add`` a listener)."""
+        return self._on_maneuver
+
+    @property
+    def on_vehicle(self) -> Listeners[[VehicleRecord]]:
+        """Called with every finished vehicle maneuver, the fused estimate (``.add`` one)."""
+        return self._on_vehicle
 
     # -- per-sample path ---------------------------------------------------------------------
 
@@ -808,16 +817,16 @@ class FrictionEstimator:
                                        is not None and r.k_light.trusted and r.k_light.k})
         # The wheels' records go out with the vehicle's decision on the calibration.
         records, self._group_records = self._group_records, []
-        if self.on_maneuver is not None:
+        if self._on_maneuver:
             for result, wheel_estimate, wheel_ref in records:
-                self.on_maneuver(ManeuverRecord(result, wheel_estimate, wheel_ref, admitted))
-        if self.on_vehicle is not None:
+                self._on_maneuver(ManeuverRecord(result, wheel_estimate, wheel_ref, admitted))
+        if self._on_vehicle:
             tiers: dict[float, tuple[float, float] | None] = {
                 cfg.maneuver.mu_cut: (main.ratio, k_main) if main is not None else None,
             }
             if self._light_cut is not None:
                 tiers[self._light_cut] = (light.ratio, k_light) if light is not None else None
-            self.on_vehicle(VehicleRecord(
+            self._on_vehicle(VehicleRecord(
                 est, tuple(results), refs, admitted, k_main, self.reference.k_star, changed,
                 tiers,
             ))
@@ -839,11 +848,11 @@ class FrictionEstimator:
         if est.plausible and not est.unstable_wheels and est.demand > 0.0:
             self._demand_history.append((est.t_end, est.demand))
             self._history_version += 1
-        if self.on_vehicle is not None:
+        if self._on_vehicle:
             tiers: dict[float, tuple[float, float] | None] = {
                 traction.mu_cut: (est.ratio, est.k_star) if est.ratio is not None else None,
             }
-            self.on_vehicle(VehicleRecord(
+            self._on_vehicle(VehicleRecord(
                 est, out.results, out.k_refs, out.admitted, out.k_star_before,
                 out.k_star_after, False, tiers,
             ))
@@ -904,6 +913,22 @@ class FrictionEstimator:
         return {
             ch.wheel: (ch.tracker.live_estimate().k, ch.tracker.demand) for ch in self.channels
         }
+
+    def continue_from(self, old: FrictionEstimator) -> None:
+        """Take over ``old``'s recent verdicts (a reload replacing it): the last vehicle
+        verdict and the demands behind the µ lower bound, which age out as they would have,
+        and the window after a HIGH brake in which traction may calibrate. The listeners move
+        here. The calibration is restored separately (:meth:`restore_calibration`); filters,
+        a maneuver in progress and the observer start afresh under the new configuration.
+        """
+        self._on_maneuver.take_from(old._on_maneuver)
+        self._on_vehicle.take_from(old._on_vehicle)
+        self._last_vehicle = old._last_vehicle
+        self._last_demand = old._last_demand
+        self._demand_history = deque(old._demand_history, maxlen=old._demand_history.maxlen)
+        self._history_version += 1
+        self._bound_cache = None
+        self._high_at = old._high_at
 
     # -- calibration state -------------------------------------------------------------------
 

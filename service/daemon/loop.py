@@ -48,6 +48,7 @@ import can
 
 from service.config import Config
 from service.core.estimator import VehicleRecord
+from service.core.listeners import Listeners
 from service.daemon.bus import BusManager
 from service.daemon.notify import Notifier
 from service.errors import ConfigError, RoadFrictionError
@@ -125,7 +126,8 @@ class Daemon:
         bus_factory: creates the python-can bus (default ``can.Bus``).
         clock: the loop's clock on the frames' time base (default ``time.time``).
         stamp: maps a received frame's timestamp onto that base (default: unchanged).
-        on_publish: called with every frame sent (the demo's live view).
+        on_publish: called with every frame handed to the bus (the demo's live view); more
+            can be added to :attr:`on_publish`.
         notifier: the systemd notifier (default: from the environment).
         reset_state: the operator allows replacing a state file that cannot be read or is not
             calibration state (``run --reset-state``); a readable one is still restored, and a
@@ -150,7 +152,10 @@ class Daemon:
         self.state_path_override = state_path
         self.clock = clock
         self.stamp = stamp
-        self.on_publish = on_publish
+        self.on_publish: Listeners[[can.Message]] = Listeners()
+        """Called with every frame handed to the bus, sent or not (``.add`` a listener)."""
+        if on_publish is not None:
+            self.on_publish.add(on_publish)
         self.notifier = notifier or Notifier()
         self._bus_factory = bus_factory
         self.config = config if config is not None else load_config(config_path)
@@ -184,7 +189,7 @@ class Daemon:
         """Start-up's pipeline, with the calibration from the state file."""
         pipe = build_pipeline(config, self.config_path, state_path=self.state_path_override,
                               own_state=True)
-        pipe.processor.estimator.on_vehicle = self._on_vehicle
+        pipe.processor.estimator.on_vehicle.add(self._on_vehicle)
         return pipe
 
     def _build_for_reload(self) -> tuple[Config, Pipeline]:
@@ -334,7 +339,7 @@ class Daemon:
         for frame in frames:
             if self.bus.send(frame):
                 self.stats.published += 1
-            if self.on_publish is not None:
+            if self.on_publish:
                 self.on_publish(frame)
 
     @property
@@ -459,7 +464,8 @@ class Daemon:
         payload = self.pipeline.processor.estimator.calibration_payload()
         for warning in pipe.processor.estimator.restore_calibration(payload):
             log.warning("%s", warning)  # the calibration reached so far goes on
-        pipe.processor.estimator.on_vehicle = self._on_vehicle
+        # One sender to a receiver: counter, output grid, listeners and counts go on.
+        pipe.processor.continue_from(self.pipeline.processor)
         bus_changed = config.can.bus != self.config.can.bus or (
             pipe.mapping.can_filters() != self.pipeline.mapping.can_filters())
         self.config, self.pipeline = config, pipe
