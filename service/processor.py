@@ -62,7 +62,8 @@ class FrameProcessor:
     Args:
         estimator: a ready estimator (see :func:`service.startup.build_estimator`).
         mapping, output: the resolved input mapping and output message.
-        fault_hold_s: how long an error-passive / bus-off error frame keeps FAULTY.
+        fault_hold_s: how long an error-passive / bus-off error frame, or the end of a fault
+            the adapter reports (:meth:`set_external_fault`), keeps FAULTY.
         channel: channel name put on published messages (``None``: the bus decides).
     """
 
@@ -289,9 +290,20 @@ class FrameProcessor:
         stats.frames += n
         stats.ignored += n
 
-    def set_external_fault(self, faulty: bool) -> None:
-        """The adapter reports a fault outside the frames (interface down, send failures)."""
+    def set_external_fault(self, faulty: bool, now: float) -> None:
+        """The adapter reports a fault outside the frames: the interface is down or gone, or
+        sends keep failing (:class:`service.daemon.loop.Daemon`). Frames say FAULTY while it
+        lasts and for ``fault_hold_s`` after it ends at ``now`` (the frames' time base), as
+        after the last bus-off error frame: a receiver sees an outage even when no frame could
+        be sent during it."""
+        if self._external_fault and not faulty and _usable(now):
+            self._fault_until = max(self._fault_until, now + self._fault_hold)
         self._external_fault = faulty
+
+    @property
+    def external_fault(self) -> bool:
+        """An adapter-reported fault is on (:meth:`set_external_fault`)."""
+        return self._external_fault
 
     # -- output ------------------------------------------------------------------------------
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import os
 from pathlib import Path
 
 import pytest
@@ -47,3 +48,19 @@ def _private_user_cache(tmp_path_factory: pytest.TempPathFactory,
     (``$XDG_CACHE_HOME/roadfriction``): each test, and each process it starts, gets its own,
     so that no test writes into the real home directory or sees another test's designs."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("user-cache")))
+
+
+def daemon_config_file(tmp: Path, cycle_s: float | None = None) -> Path:
+    """The shipped configuration on a virtual bus, with its files under ``tmp`` (a reload
+    re-reads this file, as the daemon does)."""
+    text = ((REPO / "config.yaml").read_text()
+            .replace("bus: {interface: socketcan, channel: can0}",
+                     f"bus: {{interface: virtual, channel: rf-daemon-{os.getpid()}}}")
+            .replace("/var/lib/roadfriction/calibration.json", str(tmp / "state.json"))
+            .replace("/var/cache/roadfriction", str(tmp / "cache")))
+    if cycle_s is not None:
+        text = text.replace("output: {message: RoadFriction}",
+                            f"output: {{message: RoadFriction, cycle_time_s: {cycle_s}}}")
+    path = tmp / "config.yaml"
+    path.write_text(text)
+    return path

@@ -15,13 +15,12 @@ on vcan with a real SIGHUP is in ``tests/test_vcan_daemon.py``.
 from __future__ import annotations
 
 import itertools
-import os
 from pathlib import Path
 
 import can
 import pytest
 
-from conftest import REPO
+from conftest import REPO, daemon_config_file
 from service.can.encoder import FrameContent
 from service.config import Config
 from service.core.estimator import VehicleRecord
@@ -34,22 +33,6 @@ from service.sim.scenario import build_program
 from service.startup import build_pipeline
 
 CONFIG = REPO / "config.yaml"
-
-
-def _config_file(tmp: Path, cycle_s: float | None = None) -> Path:
-    """The shipped configuration on a virtual bus, with its files under ``tmp`` (a reload
-    re-reads this file, as the daemon does)."""
-    text = (CONFIG.read_text()
-            .replace("bus: {interface: socketcan, channel: can0}",
-                     f"bus: {{interface: virtual, channel: rf-reload-{os.getpid()}}}")
-            .replace("/var/lib/roadfriction/calibration.json", str(tmp / "state.json"))
-            .replace("/var/cache/roadfriction", str(tmp / "cache")))
-    if cycle_s is not None:
-        text = text.replace("output: {message: RoadFriction}",
-                            f"output: {{message: RoadFriction, cycle_time_s: {cycle_s}}}")
-    path = tmp / "config.yaml"
-    path.write_text(text)
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +68,7 @@ def _counter(frame: can.Message) -> int:
 def test_a_reload_between_brakes_publishes_what_no_reload_publishes(
     tmp_path: Path, drive: list[can.Message]
 ) -> None:
-    path = _config_file(tmp_path)
+    path = daemon_config_file(tmp_path)
     config = load_config(path)
     expected, expected_records, reference = _reference(config, drive)
     assert len(expected_records) >= 3
@@ -139,7 +122,7 @@ def test_a_reload_between_brakes_publishes_what_no_reload_publishes(
 def test_a_reload_with_a_new_cycle_time_starts_the_grid_at_the_last_frame(
     tmp_path: Path, drive: list[can.Message]
 ) -> None:
-    path = _config_file(tmp_path)
+    path = daemon_config_file(tmp_path)
     _, expected_records, _ = _reference(load_config(path), drive)
     swap_at = _quiet_moment(expected_records)
     daemon = Daemon(path, notifier=Notifier({}))
@@ -149,7 +132,7 @@ def test_a_reload_with_a_new_cycle_time_starts_the_grid_at_the_last_frame(
         for msg in drive:
             if msg.timestamp >= swap_at and daemon.stats.reloads == 0:
                 last = sent[-1].timestamp
-                _config_file(tmp_path, cycle_s=0.05)
+                daemon_config_file(tmp_path, cycle_s=0.05)
                 daemon._swap(*daemon._build_for_reload())
             daemon._guarded(daemon.pipeline.processor.process, msg)
     finally:

@@ -965,6 +965,34 @@ def test_no_listening_network_socket(restarted: Restarted, say: Callable[[str], 
     assert len(other) == 1  # the CAN_RAW socket
 
 
+def test_sighup_reload_is_invisible_to_a_receiver(
+    restarted: Restarted, say: Callable[[str], None]
+) -> None:
+    """A real SIGHUP while inputs flow: the pipeline is rebuilt, and a receiver sees one
+    sender: the counter steps by one across the swap, the frames stay OK and cyclic, and the
+    calibration (k*) goes on."""
+    r = restarted
+    before = r.ok_now()
+    err_before = len(r.daemon.stderr())
+    t0 = time.monotonic()
+    os.kill(r.daemon.pid, signal.SIGHUP)
+    done = wait_until(lambda: "configuration reloaded" in r.daemon.stderr()[err_before:], 60.0)
+    assert done, r.daemon.stderr()[err_before:]
+    time.sleep(1.0)
+    frames = r.monitor.rf(after=t0 - 1.0)
+    assert r.daemon.alive() and len(frames) > 10
+    steps = {(b.counter - a.counter) % 15 for a, b in itertools.pairwise(frames)}
+    assert steps == {1}, [f.counter for f in frames]
+    assert all(f.qualifier == OK for f in frames), [f.qualifier for f in frames]
+    assert {f.k_star for f in frames} == {before.k_star}
+    gaps = [b.ts - a.ts for a, b in itertools.pairwise(frames)]
+    assert max(gaps) < 0.5, max(gaps)  # the build runs beside the loop, not on it
+    new = r.daemon.stderr()[err_before:]
+    assert "Traceback" not in new and "refused" not in new, new
+    say(f"reload: SIGHUP while inputs flow: {len(frames)} frames over the reload, counter "
+        f"steps {sorted(steps)}, all OK, largest gap {max(gaps) * 1000:.0f} ms, k* unchanged")
+
+
 def test_link_down_then_up(restarted: Restarted, say: Callable[[str], None]) -> None:
     r = restarted
     r.ok_now()
@@ -979,18 +1007,27 @@ def test_link_down_then_up(restarted: Restarted, say: Callable[[str], None]) -> 
     ip("link", "set", "up", r.channel)
     first = r.monitor.wait_rf(lambda f: True, 3.0, after=t_up)
     assert first is not None, "no frame after the link came up"
-    assert first.qualifier == NO_DATA and first.cls == NOT_AVAILABLE
-    time.sleep(0.5)
+    # The outage is told: FAULTY from the first frame out until fault_hold_s after it
+    # (docs/can.md, the qualifier), then the inputs' own state (paused: NO_DATA).
+    assert first.qualifier == FAULTY and first.cls == ERROR, first
+    cleared = r.monitor.wait_rf(lambda f: f.qualifier != FAULTY, FAULT_HOLD_S + 2.0,
+                                after=first.mono)
+    assert cleared is not None, "still FAULTY long after the link came up"
+    held = cleared.ts - first.ts
+    assert FAULT_HOLD_S - 0.3 <= held <= FAULT_HOLD_S + 1.0, held
+    assert cleared.qualifier == NO_DATA and cleared.cls == NOT_AVAILABLE, cleared
     r.feeder.resume()
     t_in = time.monotonic()
     ok = r.monitor.wait_rf(lambda f: f.qualifier == OK, 3.0, after=t_in)
     assert ok is not None, "no OK frame after the inputs resumed"
     say(f"faults: link down 2 s: frames again {(first.mono - t_up) * 1000:.0f} ms after up "
-        f"(NO_DATA), OK {(ok.mono - t_in) * 1000:.0f} ms after the inputs resumed")
+        f"(FAULTY for {held:.2f} s, then NO_DATA), OK {(ok.mono - t_in) * 1000:.0f} ms after "
+        f"the inputs resumed")
     new = r.daemon.stderr()[len(err_before):]
     # one warning per outage, one line when it is over (not one pair per 100 ms cycle)
     assert new.count(" is down ") == 1, new
     assert new.count(" is up again") == 1, new
+    assert new.count("they say FAULTY for") == 1, new
     assert "Traceback" not in new
 
 
@@ -1104,13 +1141,17 @@ def test_full_transmit_queue_is_counted_and_ridden_through(
         subprocess.run(["tc", "qdisc", "del", "dev", r.channel, "root"], capture_output=True)
     t1 = time.monotonic()
     during = r.monitor.rf(after=t0 + 0.2)
-    assert r.monitor.wait_rf(lambda f: f.qualifier == OK, 3.0, after=t1) is not None
+    # A frame that gets out after SEND_FAULT_AFTER in a row were dropped says FAULTY (how many
+    # in a row tbf drops depends on its timing: told, not asserted).
+    faulty = sum(f.qualifier == FAULTY for f in during)
+    assert all(f.qualifier in (OK, FAULTY) for f in during), during
+    assert r.monitor.wait_rf(lambda f: f.qualifier == OK, FAULT_HOLD_S + 3.0, after=t1) is not None
     status = r.daemon.notify.wait_for(lambda m: _send_drops(m) > 0, 7.0, after=t1)
     assert status is not None, "ENOBUFS drops were not counted in STATUS="
     drops = _send_drops(status[1])
     assert "ENOBUFS" not in r.daemon.stderr()  # counted, not logged per frame
-    say(f"faults: tbf 1kbit for 2 s: {len(during)} frames got through, STATUS says "
-        f"send drops {drops}; frames resumed after the qdisc was removed")
+    say(f"faults: tbf 1kbit for 2 s: {len(during)} frames got through ({faulty} FAULTY), "
+        f"STATUS says send drops {drops}; OK frames again after the qdisc was removed")
 
 
 def _send_drops(message: str) -> int:
@@ -1176,8 +1217,9 @@ def test_link_deleted_and_readded(restarted: Restarted, say: Callable[[str], Non
     r.feeder.reopen()
     first = r.monitor.wait_rf(lambda f: True, 8.0, after=t_add)
     assert first is not None, "the daemon did not come back on the re-added interface"
+    assert first.qualifier == FAULTY, first  # the outage is told, as for a link down
     resumed = first.mono
-    ok = r.monitor.wait_rf(lambda f: f.qualifier == OK, 3.0, after=resumed)
+    ok = r.monitor.wait_rf(lambda f: f.qualifier == OK, FAULT_HOLD_S + 3.0, after=resumed)
     assert ok is not None
     new = r.daemon.stderr()[len(err_before):]
     assert "disappeared" in new and "open again" in new, new

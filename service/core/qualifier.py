@@ -2,8 +2,10 @@
 
 Precedence, most severe first:
 
-- FAULTY: the bus is faulty (controller error-passive / bus-off error frames) or the adapter
-  reports a fault outside the frames (interface down, send failures). FrictionClass is ERROR.
+- FAULTY: the bus is faulty (controller error-passive / bus-off error frames), or the daemon
+  reports a fault outside the frames (its interface down or gone, frames repeatedly not sent:
+  ``Daemon._update_bus_fault``); either holds ``can.fault_hold_s`` after it ends. FrictionClass
+  is ERROR.
 - NO_DATA: the inputs needed for an estimate are missing or timed out. FrictionClass is
   NOT_AVAILABLE and every estimate signal is "not available".
 - NOT_WITHIN_SPEC: inputs arrive but are outside the method's operating range just now (ABS

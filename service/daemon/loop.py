@@ -49,7 +49,7 @@ import can
 from service.config import Config
 from service.core.estimator import VehicleRecord
 from service.core.listeners import Listeners
-from service.daemon.bus import BusManager
+from service.daemon.bus import BusManager, BusState
 from service.daemon.notify import Notifier
 from service.errors import ConfigError, RoadFrictionError
 from service.io.config_file import load_config
@@ -64,6 +64,7 @@ MAX_BATCH_S = MAX_WAIT_S     # ... or this long (s): a backlog never holds up th
 STATUS_EVERY_S = 5.0
 STATE_SAVE_MIN_INTERVAL_S = 5.0
 UNHEALTHY_AFTER_ERRORS = 100  # consecutive internal errors: stop feeding the watchdog
+SEND_FAULT_AFTER = 3  # consecutive frames not sent (queue full, interface down): FAULTY
 
 
 @dataclass
@@ -172,6 +173,7 @@ class Daemon:
         self._writer: threading.Thread | None = None
         self._last_status = -1e18
         self._last_watchdog = -1e18
+        self._send_failures = 0  # frames not sent in a row (see _update_bus_fault)
         # The state file start-up could not read, kept from being saved over (see the module
         # docstring); STATUS= says so from the start.
         self._state_held: tuple[Path, LoadResult] | None = None
@@ -327,6 +329,8 @@ class Daemon:
 
     def _guarded(self, step: Callable[[Any], Any], arg: Any) -> None:
         """Run one processing step; nothing it raises may end the loop (counted, logged)."""
+        if self._send_failures or self.bus.state is not BusState.OPEN:
+            self._update_bus_fault()  # the frames step makes say so (cheap check first)
         try:
             frames = step(arg)
         except Exception:  # a defect, not bad input: keep publishing, let the watchdog judge
@@ -336,11 +340,37 @@ class Daemon:
                 log.exception("internal error #%d (continuing)", self.stats.internal_errors)
             return
         self.stats.consecutive_errors = 0
+        if not frames:
+            return
         for frame in frames:
             if self.bus.send(frame):
                 self.stats.published += 1
+                self._send_failures = 0
+            elif self.bus.state is not BusState.CLOSED:  # closed: not running, not a fault
+                self._send_failures += 1
             if self.on_publish:
                 self.on_publish(frame)
+        self._update_bus_fault()
+
+    def _update_bus_fault(self) -> None:
+        """Tell the frame processor whether the bus itself is faulty: the interface is down or
+        gone, or SEND_FAULT_AFTER frames in a row were not sent (a full transmit queue: nobody
+        acknowledges). The frames that do get out then say FAULTY, and for ``fault_hold_s``
+        after the fault ends (:meth:`FrameProcessor.set_external_fault`)."""
+        bus = self.bus
+        sending = self._send_failures < SEND_FAULT_AFTER
+        faulty = not sending or bus.state in (BusState.DOWN, BusState.GONE)
+        proc = self.pipeline.processor
+        if faulty == proc.external_fault:
+            return
+        proc.set_external_fault(faulty, self.clock())
+        if faulty:
+            if not sending and bus.state is BusState.OPEN:  # down/gone: BusManager says so
+                log.warning("%d frames in a row not sent on %s (transmit queue full?); the "
+                            "frames that get out say FAULTY", self._send_failures, bus.channel)
+        else:
+            log.info("frames go out on %s again; they say FAULTY for %.1f s more",
+                     bus.channel, self.config.can.fault_hold_s)
 
     @property
     def healthy(self) -> bool:
