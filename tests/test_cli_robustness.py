@@ -288,7 +288,8 @@ def test_every_output_that_cannot_be_written_is_73_in_one_line(
 
 def _spawn(args: list[str | Path], cwd: Path = REPO) -> subprocess.Popen[str]:
     return subprocess.Popen([sys.executable, "-m", "service", *map(str, args)], cwd=cwd,
-                            env=_env(PYTHONUNBUFFERED="1"), stdout=subprocess.PIPE,
+                            env=_env(PYTHONUNBUFFERED="1", PYTHONFAULTHANDLER="1"),
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
 
@@ -327,7 +328,12 @@ def _reader_on(fifo: Path) -> Callable[[], bool]:
 
 def _interrupt(proc: subprocess.Popen[str]) -> tuple[int, str, str]:
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    try:
+        out, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:  # seen once under load: say where it was stuck
+        proc.send_signal(signal.SIGABRT)  # faulthandler (PYTHONFAULTHANDLER): every stack
+        _, err = proc.communicate(timeout=30)
+        raise AssertionError(f"still running 60 s after SIGINT; its threads:\n{err}") from None
     return proc.returncode, out, err
 
 
