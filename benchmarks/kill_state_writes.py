@@ -97,7 +97,7 @@ def calibrating_drive(maneuvers: int, seed: int) -> tuple[list[Any], list[Any]]:
     import numpy as np
 
     from service.sim.drive import Simulator
-    from service.sim.maneuver import Program
+    from service.sim.program import Program
     from service.sim.scenario import FRONT_LEFT_SHARE, _maneuver
 
     rng = np.random.default_rng(seed)

@@ -37,7 +37,7 @@ from service.config import Config  # noqa: E402
 from service.io.config_file import load_config  # noqa: E402
 from service.scoring import AFTER_CHANGE, COVERAGE_DEMAND, Score, score  # noqa: E402
 from service.sim.drive import SimulationConfig, Simulator  # noqa: E402
-from service.sim.maneuver import Program  # noqa: E402
+from service.sim.program import Program  # noqa: E402
 from service.sim.scenario import build_program  # noqa: E402
 from service.sim.sensors import GroundSpeedSensorConfig  # noqa: E402
 from service.sim.truth import replay_config  # noqa: E402

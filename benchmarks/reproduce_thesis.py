@@ -61,7 +61,7 @@ from service.io.tap_cache import TapCache  # noqa: E402
 from service.processor import FrameProcessor  # noqa: E402
 from service.replay import Replayer  # noqa: E402
 from service.sim.drive import ManeuverTruth, SimulationConfig, Simulator  # noqa: E402
-from service.sim.maneuver import BrakeManeuver, Program  # noqa: E402
+from service.sim.program import BrakeManeuver, Program  # noqa: E402
 from service.sim.scenario import FRONT_LEFT_SHARE, build_program  # noqa: E402
 from service.sim.surface import SurfaceSample, make_tire  # noqa: E402
 from service.sim.tire import regression_slope  # noqa: E402

@@ -1,9 +1,22 @@
 """roadfriction: road peak-friction (µmax) classification from ABS wheel speeds during braking.
 
-The package is split into a pure, deterministic core (:mod:`service.core`: differentiator design
-and application, vehicle physics, slip-slope tracking, classification) and thin adapters
-(:mod:`service.io`: configuration and state files, filter-tap cache; :mod:`service.cli`: the
-command line). The core never reads a clock or touches a file: time comes from sample timestamps.
+The package is split into a pure, deterministic core and thin adapters around it. The core
+never reads a clock or touches a file: time comes from frame and sample timestamps.
+
+- :mod:`service.core`: differentiator design and streaming, slip, road and normal force, the
+  ground-speed observer, slip-slope tracking, fusion over wheels, calibration, classification,
+  the output qualifier.
+- :mod:`service.processor`: frames in, ``RoadFriction`` frames out (the one path the daemon,
+  ``replay`` and ``demo`` share); :mod:`service.startup` builds it from a configuration.
+- :mod:`service.can`: DBC loading, the role mapping, frame integrity, decoding and the encoder.
+- :mod:`service.io`: files (logs of every python-can format, configuration, calibration state,
+  tap cache, events, CSV series).
+- :mod:`service.daemon`: ``roadfriction run`` under systemd (bus, loop, sd_notify, journald).
+- :mod:`service.cli`: the command line, one module per command.
+- :mod:`service.replay`, :mod:`service.report`, :mod:`service.scoring`: offline replay, its
+  report, and scoring against the simulator's truth; :mod:`service.sim`: the simulator.
+- :mod:`service.config` (validated models), :mod:`service.errors` (typed exceptions with exit
+  codes).
 
 Sign conventions used throughout: longitudinal velocity is positive forward; braking force,
 braking slip and braking friction coefficient µ are negative.

@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import logging
 import os
+import signal
 from pathlib import Path
 
 import pytest
@@ -64,3 +65,11 @@ def daemon_config_file(tmp: Path, cycle_s: float | None = None) -> Path:
     path = tmp / "config.yaml"
     path.write_text(text)
     return path
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` of a child that a test interrupts with SIGINT: the signal as a terminal's
+    foreground job has it. A suite started as a background job (``pytest &`` from a script)
+    inherits SIGINT ignored, and a command started so rightly keeps ignoring it (the shell's
+    convention for background jobs)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

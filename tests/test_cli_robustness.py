@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REPO
+from conftest import REPO, default_sigint
 from service.cli import build_parser, main
 from service.errors import EX_CANTCREAT, EX_DATAERR, EX_INTERRUPTED, EX_NOINPUT, EX_USAGE
 
@@ -289,8 +289,8 @@ def test_every_output_that_cannot_be_written_is_73_in_one_line(
 def _spawn(args: list[str | Path], cwd: Path = REPO) -> subprocess.Popen[str]:
     return subprocess.Popen([sys.executable, "-m", "service", *map(str, args)], cwd=cwd,
                             env=_env(PYTHONUNBUFFERED="1", PYTHONFAULTHANDLER="1"),
-                            stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_sigint)
 
 
 def _wait_for(check: Callable[[], bool], proc: subprocess.Popen[str], what: str,
@@ -330,7 +330,7 @@ def _interrupt(proc: subprocess.Popen[str]) -> tuple[int, str, str]:
     proc.send_signal(signal.SIGINT)
     try:
         out, err = proc.communicate(timeout=60)
-    except subprocess.TimeoutExpired:  # seen once under load: say where it was stuck
+    except subprocess.TimeoutExpired:  # say where it is stuck
         proc.send_signal(signal.SIGABRT)  # faulthandler (PYTHONFAULTHANDLER): every stack
         _, err = proc.communicate(timeout=30)
         raise AssertionError(f"still running 60 s after SIGINT; its threads:\n{err}") from None

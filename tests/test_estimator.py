@@ -79,7 +79,7 @@ def test_gap_in_timestamps_restarts_filters_and_drops_the_maneuver() -> None:
     mid = len(samples) // 2  # inside the brake
     shifted = samples[:mid] + [(t + 1.0, w) for t, w in samples[mid:]]
     events = run(est, shifted)
-    assert est.resets.get("gap") == 1
+    assert est.restarts.get("gap") == 1
     # The maneuver in progress was dropped; whatever follows the gap is a fresh, partial one.
     assert all(e.t_start > samples[mid][0] for e in events)
 
@@ -90,9 +90,9 @@ def test_backwards_and_duplicate_timestamps_never_raise() -> None:
     samples = list(crescendo(cfg, k=30.0, peak_demand=0.5))
     seq = [*samples[:300], samples[299], samples[250], *samples[300:]]
     run(est, seq)
-    assert est.resets.get("backwards") == 1
-    assert est.resets.get("duplicate") == 1
-    assert est.resets.get("gap") == 1  # 250 -> 300 is a 0.5 s step
+    assert est.restarts.get("backwards") == 1
+    assert est.resampling.get("duplicate") == 1
+    assert est.restarts.get("gap") == 1  # 250 -> 300 is a 0.5 s step
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -1.0, 1e6])
@@ -104,7 +104,7 @@ def test_bad_wheel_speed_restarts_instead_of_propagating(bad: float) -> None:
     samples[100] = (t, (bad, w[1], w[2], w[3]))
     samples[101] = (samples[101][0], (w[0], w[1], bad, w[3]))  # a reference wheel too
     run(est, samples)
-    assert est.resets.get("bad_wheel_speed", 0) + est.resets.get("bad_velocity", 0) == 2
+    assert est.restarts.get("bad_wheel_speed", 0) + est.restarts.get("bad_velocity", 0) == 2
     v = est.verdict()
     assert all(math.isfinite(x) for x in (v.k_star, v.demand, v.mu_lower_bound))
 
@@ -196,7 +196,7 @@ def test_four_wheel_braking_with_separate_velocity_and_pitch_model() -> None:
         assert est.update(i * 0.01, (20.0, 20.0, 20.0, 20.0), 20.0) is None
     assert est.verdict().inputs_ok
     est.update(2.0, (20.0, 20.0, 20.0, 20.0), None)
-    assert est.resets.get("missing_velocity") == 1
+    assert est.restarts.get("missing_velocity") == 1
 
 
 def test_taps_length_must_match_config() -> None:
@@ -240,7 +240,7 @@ def test_one_corrupt_sample_while_cruising_proves_nothing() -> None:
     events = run(est, cruise)
     assert events == []
     assert est.verdict().friction_class is FrictionClass.NOT_AVAILABLE
-    assert est.resets.get("implausible_velocity_step", 0) >= 2
+    assert est.restarts.get("implausible_velocity_step", 0) >= 2
 
 
 def test_dropped_frames_are_interpolated_not_misscaled() -> None:
@@ -250,7 +250,7 @@ def test_dropped_frames_are_interpolated_not_misscaled() -> None:
     (ref,) = run(make(cfg), full)
     est = make(cfg)
     (e,) = run(est, dropped)
-    assert est.resets.get("interpolated", 0) > 100
+    assert est.resampling.get("interpolated", 0) > 100
     assert e.demand == pytest.approx(ref.demand, abs=0.01)
     assert e.k == pytest.approx(30.0, rel=0.03)
 
@@ -289,7 +289,7 @@ def test_frame_timing_jitter_is_resampled_not_misscaled(pattern: str) -> None:
     assert min(b[0] - a[0] for a, b in itertools.pairwise(jittered)) < 0.5 * period
     est = make(cfg)
     (e,) = run(est, jittered)
-    assert "implausible_velocity_step" not in est.resets
+    assert "implausible_velocity_step" not in est.restarts
     assert e.k == pytest.approx(ref.k, rel=0.02)
     assert e.demand == pytest.approx(ref.demand, abs=0.01)
 

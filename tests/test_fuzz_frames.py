@@ -465,7 +465,7 @@ def test_what_happens_when_time_goes_backwards() -> None:
     oracle.frames(proc.process(_wheels(1000.0 + 0.99 - 0.15)), "0.15 s back")
     assert proc.stats.frames == n and proc.stats.resyncs == resyncs
     assert proc.decoder.stats.timestamp_backwards == 1
-    assert proc.estimator.resets.get("backwards") == 1
+    assert proc.estimator.restarts.get("backwards") == 1
     out = proc.process(_wheels(900.0))
     oracle.frames(out, "100 s back")
     assert len(out) == 1 and out[0].timestamp == 900.0 and proc.stats.resyncs == resyncs + 1

@@ -20,7 +20,7 @@ import can
 import cantools
 import pytest
 
-from conftest import REPO
+from conftest import REPO, default_sigint
 from service.can.checksums import e2e_crc8
 from service.can.database import PROJECT_DBC
 from service.cli import main
@@ -57,7 +57,7 @@ def make_drive() -> list[can.Message]:
     import numpy as np
 
     from service.sim.drive import SimulationConfig, Simulator
-    from service.sim.maneuver import BrakeManeuver, Program
+    from service.sim.program import BrakeManeuver, Program
     from service.sim.scenario import FRONT_LEFT_SHARE
     from service.sim.surface import SURFACES, sample_surface
 
@@ -338,7 +338,8 @@ def test_monitor_refuses_bad_arguments(tmp_path: Path, capsys: pytest.CaptureFix
 def test_monitor_exits_130_quietly_on_ctrl_c(tmp_path: Path) -> None:
     cfg = write_config(tmp_path, f"rf-monitor-sigint-{os.getpid()}", "virtual")
     proc = subprocess.Popen([sys.executable, "-m", "service", "monitor", "--config", str(cfg)],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_sigint)
     assert proc.stdout is not None
     header = proc.stdout.readline()
     assert header.startswith("monitor: listening on virtual"), header

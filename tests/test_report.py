@@ -87,6 +87,7 @@ SUMMARY: dict[str, Any] = {
     "elapsed_s": 1.234,
     "dropped": {"checksum": 3, "counter": 1},
     "filter_restarts": {},
+    "resampling": {},
     "k_star_source": "state",
     "frames_per_s": None,
 }

@@ -555,7 +555,7 @@ def drive(tmp: Path) -> Drive:
 
     from service.io.can_log import open_log_writer
     from service.sim.drive import SimulationConfig, Simulator
-    from service.sim.maneuver import BrakeManeuver, Program
+    from service.sim.program import BrakeManeuver, Program
     from service.sim.scenario import FRONT_LEFT_SHARE
     from service.sim.surface import SURFACES, sample_surface
 

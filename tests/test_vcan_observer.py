@@ -45,7 +45,7 @@ def _drive() -> list[Any]:
     import numpy as np
 
     from service.sim.drive import SimulationConfig, Simulator
-    from service.sim.maneuver import BrakeManeuver, Program
+    from service.sim.program import BrakeManeuver, Program
     from service.sim.scenario import PRODUCTION_STYLE
     from service.sim.surface import SURFACES, sample_surface
 

@@ -10,7 +10,6 @@ import math
 from typing import Literal
 
 SpeedUnit = Literal["km/h", "m/s", "mph", "rad/s", "rpm"]
-SPEED_UNITS: tuple[SpeedUnit, ...] = ("km/h", "m/s", "mph", "rad/s", "rpm")
 
 _ALIASES: dict[str, SpeedUnit] = {
     "km/h": "km/h", "kph": "km/h", "kmh": "km/h", "km/hr": "km/h",

@@ -164,14 +164,11 @@ def run(args: argparse.Namespace) -> int:
     from service.daemon.notify import Notifier
     from service.io.config_file import load_config
     from service.sim.drive import Simulator
-    from service.sim.scenario import ScenarioError, build_program
+    from service.sim.scenario import build_program
 
     if not 0.1 <= args.speed <= 100.0:
         raise UsageError(f"--speed must be between 0.1 and 100, not {args.speed:g}")
-    try:
-        program = build_program(args.scenario, args.maneuvers, args.seed)
-    except ScenarioError as exc:
-        raise UsageError(str(exc)) from None
+    program = build_program(args.scenario, args.maneuvers, args.seed)  # ScenarioError: exit 2
     config_path = args.config or _default_config(program.brake_mode)
     base = load_config(config_path)
     frames: list[can.Message] = []

@@ -138,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"verdict: {verdict.friction_class.name} k*={verdict.k_star:.2f} "
             f"({verdict.k_star_source}) samples={n} skipped={bad.count} "
-            f"filter restarts={sum(est.resets.values())}"
+            f"filter restarts={sum(est.restarts.values())}"
         )
     if args.save_state:
         write_state(start.state_path, est.calibration_payload())

@@ -155,7 +155,8 @@ def summary_dict(pipe: Pipeline, res: ReplayResult) -> dict[str, Any]:
         "error_frames": d.error_frames,
         "timestamp_backwards": d.timestamp_backwards,
         "samples": d.samples,
-        "filter_restarts": dict(sorted(est.resets.items())),
+        "filter_restarts": dict(sorted(est.restarts.items())),
+        "resampling": dict(sorted(est.resampling.items())),
         "maneuvers": len(res.vehicle_events),
         "maneuver_classes": dict(sorted(classes.items())),
         "wheel_maneuvers": len(res.events),
@@ -192,7 +193,8 @@ def print_summary(s: dict[str, Any]) -> None:
     if s["counter_events"] or s["error_frames"] or s["timestamp_backwards"]:
         print(f"  counter events: {_fmt_counts(s['counter_events'])}; error frames "
               f"{s['error_frames']:,}; timestamps backwards {s['timestamp_backwards']:,}")
-    print(f"  samples {s['samples']:,}; filter restarts: {_fmt_counts(s['filter_restarts'])}")
+    print(f"  samples {s['samples']:,}; filter restarts: {_fmt_counts(s['filter_restarts'])}; "
+          f"resampling: {_fmt_counts(s['resampling'])}")
     print(f"  maneuvers {s['maneuvers']:,}: {_fmt_counts(s['maneuver_classes'])} "
           f"({s['wheel_maneuvers']:,} wheel maneuvers)")
     if s["implausible_maneuvers"] or s["tyre_changes"]:

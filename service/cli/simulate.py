@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from service.cli.progress import Progress
-from service.errors import OutputError, UsageError
+from service.errors import OutputError
 from service.io.can_log import open_log_writer
 from service.io.output_stream import GuardedOutput, PartialOutputs, open_text_output
 from service.io.paths import PathGuard
@@ -59,13 +59,10 @@ def add_subparser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Simulate and write."""
     from service.sim.drive import SimulationConfig, Simulator
-    from service.sim.scenario import ScenarioError, build_program
+    from service.sim.scenario import build_program
     from service.sim.truth import truth_document, truth_text
 
-    try:
-        program = build_program(args.scenario, args.maneuvers, args.seed)
-    except ScenarioError as exc:
-        raise UsageError(str(exc)) from None
+    program = build_program(args.scenario, args.maneuvers, args.seed)  # ScenarioError: exit 2
     guard = PathGuard()
     guard.output(args.out, "--out")
     guard.output(args.truth, "--truth")

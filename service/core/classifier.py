@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
-from enum import IntEnum
+from enum import IntEnum, StrEnum
 
 from service.config import ClassifierConfig, Wheel
 from service.core.maneuver import ManeuverResult
@@ -35,9 +35,15 @@ _CAUTION = {
 }
 
 
-RATIO = "ratio"
-DEMAND = "demand"
-LIMIT = "limit"
+class Basis(StrEnum):
+    """What a verdict rests on (``basis`` in events, the report and the score)."""
+
+    RATIO = "ratio"                    # k_µcut / k* at the main µcut
+    DEMAND = "demand"                  # a stable demand beyond the HIGH bound: proven HIGH
+    LIMIT = "limit"                    # unstable below the HIGH bound: the limit was found
+    LIGHT_RATIO = "light_ratio"        # the fused ratio at the light µcut (fusion.py)
+    TRACTION_RATIO = "traction_ratio"  # the driven wheels' ratio while accelerating
+
 
 
 @dataclass(frozen=True)
@@ -50,7 +56,7 @@ class WheelEstimate:
 
     wheel: Wheel
     friction_class: FrictionClass
-    basis: str
+    basis: Basis
     k: float | None
     k_star: float
     ratio: float | None
@@ -69,18 +75,18 @@ def classify_maneuver(
     k = fit.k if fit is not None and fit.trusted else None
     ratio = k / k_star if k is not None else None
     if result.demand >= cfg.high_bound_mu:
-        cls, basis = FrictionClass.HIGH, DEMAND
+        cls, basis = FrictionClass.HIGH, Basis.DEMAND
     elif result.unstable:
         # The wheel reached its friction limit below the HIGH bound: µmax ≈ demand.
-        cls, basis = FrictionClass.REDUCED, LIMIT
+        cls, basis = FrictionClass.REDUCED, Basis.LIMIT
     elif ratio is None:
         return None
     elif ratio > cfg.high_ratio:
-        cls, basis = FrictionClass.HIGH, RATIO
+        cls, basis = FrictionClass.HIGH, Basis.RATIO
     elif cfg.low_ratio is not None and ratio < cfg.low_ratio:
-        cls, basis = FrictionClass.LOW, RATIO
+        cls, basis = FrictionClass.LOW, Basis.RATIO
     else:
-        cls, basis = FrictionClass.REDUCED, RATIO
+        cls, basis = FrictionClass.REDUCED, Basis.RATIO
     return WheelEstimate(
         wheel=result.wheel,
         friction_class=cls,

@@ -31,9 +31,8 @@ from typing import Any, NamedTuple
 
 from service.config import WHEELS, EstimatorConfig, Wheel
 from service.core.calibration import CalibrationBuffer
-from service.core.classifier import FrictionClass, WheelEstimate, classify_maneuver
-from service.core.differentiators import fir_lag
-from service.core.fir import StreamingDifferentiator, StreamingFIR
+from service.core.classifier import Basis, FrictionClass, WheelEstimate, classify_maneuver
+from service.core.fir import StreamingDifferentiator, StreamingFIR, fir_lag
 from service.core.fusion import (
     SPREAD_PROBLEM,
     VehicleEstimate,
@@ -47,7 +46,7 @@ from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker, re
 from service.core.normal_force import make_load_transfer
 from service.core.reference import TierReference, WheelFactors
 from service.core.regression import fit_slip_line
-from service.core.road_force import brake_shares
+from service.core.road_force import RoadForce, brake_shares
 from service.core.slip import wheel_slip
 from service.core.smoothing import local_poly_taps
 from service.core.traction import TractionEstimator
@@ -229,12 +228,10 @@ class FrictionEstimator:
         self._lag_frac = lag - self._lag_j
         self._delay = self._lag_j + 1
         self._lag_s = lag * self._period
-        self._ofd = differentiator
+        self._differentiator = differentiator
         self._inv_period = 1.0 / self._period
         vehicle = config.vehicle
-        self._mass = vehicle.mass_kg
-        self._drag = vehicle.drag_coefficient_kg_per_m
-        self._rolling = vehicle.rolling_resistance_n
+        self._road_force = RoadForce(vehicle)
         self._load = make_load_transfer(vehicle, config.normal_force)
         self._min_speed = config.slip.min_speed_mps
         self._ref_idx = tuple(WHEELS.index(w) for w in config.velocity.reference_wheels)
@@ -342,8 +339,12 @@ class FrictionEstimator:
         self._grid_eps = 1e-3 * self._period
         self._t_last: float | None = None
         self._ok = False
-        self.resets: dict[str, int] = {}
+        self.restarts: dict[str, int] = {}
         """Count of filter restarts by reason (``start``, ``gap``, ``backwards``, ...)."""
+        self.resampling: dict[str, int] = {}
+        """Samples the uniform grid adjusted without a restart: ``duplicate`` (a sample at the
+        previous one's instant, ignored), ``interpolated`` (grid samples filled in between two
+        samples: jitter, or a dropped frame within ``sampling.max_gap_s``)."""
         self.samples = 0
         self.trace: Callable[[SampleTrace], None] | None = None
         """Called with every uniform-grid sample when set (recording only; costs time)."""
@@ -363,10 +364,10 @@ class FrictionEstimator:
     # -- per-sample path ---------------------------------------------------------------------
 
     def _restart(self, reason: str) -> None:
-        self.resets[reason] = self.resets.get(reason, 0) + 1
+        self.restarts[reason] = self.restarts.get(reason, 0) + 1
         if self._held:  # a finished brake waiting for its bridge: it goes out as it is
             self._late.append(self._finish_vehicle())
-        self._ofd.reset()
+        self._differentiator.reset()
         if self._smoother is not None:
             self._smoother.reset()
         self._a_last = 0.0
@@ -444,7 +445,7 @@ class FrictionEstimator:
             dt = t_s - t_prev
             if not dt > 0.0:  # also catches NaN
                 if dt == 0.0:
-                    self.resets["duplicate"] = self.resets.get("duplicate", 0) + 1
+                    self.resampling["duplicate"] = self.resampling.get("duplicate", 0) + 1
                     return None
                 self._restart("backwards" if dt < 0.0 else "bad_timestamp")
             elif dt > self._max_gap:
@@ -522,7 +523,8 @@ class FrictionEstimator:
                 if ev:
                     events = ev if events is None else events + ev
             if emitted > 1:
-                self.resets["interpolated"] = self.resets.get("interpolated", 0) + emitted - 1
+                self.resampling["interpolated"] = (
+                    self.resampling.get("interpolated", 0) + emitted - 1)
         self._t_prev = t_s
         self._t_last = t_s
         self._v_prev = v
@@ -559,7 +561,7 @@ class FrictionEstimator:
             traction.push(braked[self._n_braked:])
         smoother = self._smoother
         v_smooth = smoother.push(v) if smoother is not None else None
-        dv = self._ofd.push(v)
+        dv = self._differentiator.push(v)
         if dv is None:
             self._ok = False
             return None
@@ -575,7 +577,7 @@ class FrictionEstimator:
             vd = frac * self._v_delay[0] + (1.0 - frac) * self._v_delay[1]
         accel = dv * self._inv_period
         self._a_last = accel
-        force = self._mass * accel + self._drag * vd * vd + self._rolling  # eq. 5.2
+        force = self._road_force(accel, vd)  # eq. 5.2
         loads = self._load.update(force, self._period)
         if loads[0] <= 0.0 or loads[1] <= 0.0 or loads[2] <= 0.0 or loads[3] <= 0.0:
             # Only an implausible force lifts a wheel; no µ exists for it.
@@ -869,7 +871,7 @@ class FrictionEstimator:
         implausible = fresh and last is not None and not last.plausible
         best = last if fresh and not implausible else None
         reference = self.reference.reference
-        if best is not None and best.basis == "light_ratio":
+        if best is not None and best.basis is Basis.LIGHT_RATIO:
             reference = self.light_reference.reference
         k_star = best.k_star if best is not None else reference.k_star
         return Verdict(

@@ -6,6 +6,22 @@ from collections.abc import Sequence
 from typing import Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
+
+
+def fir_lag(taps: npt.ArrayLike) -> float:
+    """DC group delay −½·Σ i²·wᵢ of ramp-exact taps (applied to ``[xₙ, xₙ₋₁, …]``), samples.
+
+    On x = c·n²/2 the output is c·Σwᵢ(n − i)²/2 = c·(n + ½Σi²wᵢ) when Σwᵢ = 0 and
+    Σi·wᵢ = −1, i.e. the derivative at n − lag. It equals the nominal d − ½ for the
+    finite difference and for Savitzky-Golay with ``polyorder`` ≥ 2, is (m − 1)/2 for the
+    least-squares slope whatever its ``delay``, and for an OFD it is generally larger than
+    d − ½ (the design smooths across the window; e.g. ≈ 17.1 for m = 40, Δ2 = 2e-4,
+    σ² = 0.04, d = 1).
+    """
+    w = np.asarray(taps, dtype=np.float64)
+    i = np.arange(w.size, dtype=np.float64)
+    return float(-0.5 * (i * i) @ w)
 
 
 class StreamingDifferentiator(Protocol):

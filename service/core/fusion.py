@@ -44,12 +44,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from service.config import ClassifierConfig, Wheel
-from service.core.classifier import DEMAND, LIMIT, FrictionClass
+from service.core.classifier import Basis, FrictionClass
 from service.core.maneuver import ManeuverResult
 from service.core.rls import SlopeEstimate
 
-RATIO = "ratio"
-LIGHT_RATIO = "light_ratio"
 MAX_SHARE = 0.5
 """Largest share of the weight one wheel may carry in the vehicle's mean (with others)."""
 FLOOR = 0.02
@@ -102,7 +100,7 @@ class VehicleEstimate:
     """
 
     friction_class: FrictionClass
-    basis: str | None
+    basis: Basis | None
     mu_cut: float | None
     ratio: float | None
     k: float | None
@@ -256,7 +254,7 @@ def classify_vehicle(
     t_end = max(r.t_end for r in results)
     unstable = tuple(r.wheel for r in results if r.unstable)
 
-    def make(cls: FrictionClass, basis: str | None, fused: FusedRatio | None = None,
+    def make(cls: FrictionClass, basis: Basis | None, fused: FusedRatio | None = None,
              cut: float | None = None, ref: float = k_star,
              problem: tuple[str, str] | None = None) -> VehicleEstimate:
         ratio = fused.ratio if fused is not None else None
@@ -274,18 +272,18 @@ def classify_vehicle(
     if problem is not None:
         return make(FrictionClass.NOT_AVAILABLE, None, problem=problem)
     if demand >= cfg.high_bound_mu:
-        return make(FrictionClass.HIGH, DEMAND)
+        return make(FrictionClass.HIGH, Basis.DEMAND)
     if abs_reported or len(unstable) >= min(2, len(results)):
-        return make(FrictionClass.REDUCED, LIMIT)
+        return make(FrictionClass.REDUCED, Basis.LIMIT)
     if main is not None and use_main:
-        return make(_by_ratio(main.ratio, cfg.high_ratio, cfg.low_ratio), RATIO, main, mu_cut)
+        return make(_by_ratio(main.ratio, cfg.high_ratio, cfg.low_ratio), Basis.RATIO, main, mu_cut)
     if light is not None and light_mu_cut is not None and use_light:
         high = cfg.light_high_ratio
         if high is not None and light.ratio > high:
-            return make(FrictionClass.HIGH, LIGHT_RATIO, light, light_mu_cut, k_star_light)
+            return make(FrictionClass.HIGH, Basis.LIGHT_RATIO, light, light_mu_cut, k_star_light)
         if light.ratio <= cfg.light_reduced_ratio:
             cls = _by_ratio(light.ratio, 1.0, cfg.low_ratio)
-            return make(cls, LIGHT_RATIO, light, light_mu_cut, k_star_light)
+            return make(cls, Basis.LIGHT_RATIO, light, light_mu_cut, k_star_light)
     return make(FrictionClass.NOT_AVAILABLE, None)
 
 

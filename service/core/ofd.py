@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from service.core.fir import fir_lag
 from service.errors import FilterDesignError
 
 FloatArray = npt.NDArray[np.float64]
@@ -167,9 +168,7 @@ class OFDDesign:
         low-frequency group delay −½·Σ i²·wᵢ, in samples before the newest one. The minimax
         design trades bias for noise, so it differs from d − ½ (≈ 17.1 for the default design: the
         filter smooths across its window, and its lag moves towards the window's middle)."""
-        w = np.asarray(self.taps, dtype=np.float64)
-        i = np.arange(w.size, dtype=np.float64)
-        return float(-0.5 * np.dot(i * i, w))
+        return fir_lag(self.taps)
 
     def to_json_dict(self) -> dict[str, Any]:
         """JSON-ready dict (``taps`` as a list)."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
-from service.core.rls import MAX_PLAUSIBLE_K, MIN_THETA1, SlopeEstimate
+from service.core.rls import MIN_THETA1, SlopeEstimate, fit_trusted
 
 
 def fit_slip_line(
@@ -40,8 +40,7 @@ def fit_slip_line(
     theta1 = sxy / sxx
     delta = mean_s - theta1 * mean_mu
     k = 1.0 / theta1 if theta1 > MIN_THETA1 else None
-    trusted = (k is not None and k <= MAX_PLAUSIBLE_K and n >= min_points
-               and span >= min_mu_span)
+    trusted = fit_trusted(k, n, span, min_points, min_mu_span)
     rel_se = math.inf
     if k is not None and n > 2:
         rss = sum((s - theta1 * mu - delta) ** 2 for mu, s in pts)

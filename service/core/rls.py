@@ -19,6 +19,14 @@ MAX_PLAUSIBLE_K = 200.0
 from a maneuver with almost no slip signal, e.g. a restart in the middle of a ramp)."""
 
 
+def fit_trusted(k: float | None, n_points: int, mu_span: float, min_points: int,
+                min_mu_span: float) -> bool:
+    """The one rule for trusting a slip-slope fit (RLS and batch alike): a physical slope
+    backed by enough points over a wide enough µ span (section 2.2.3: low excitation)."""
+    return (k is not None and k <= MAX_PLAUSIBLE_K and n_points >= min_points
+            and mu_span >= min_mu_span)
+
+
 @dataclass(frozen=True)
 class SlopeEstimate:
     """The tracker's state at one moment.
@@ -135,8 +143,7 @@ class RLSSlipSlope:
         """Current k, δ and whether the excitation supports trusting k."""
         span = self._mu_max - self._mu_min if self._n else 0.0
         k = 1.0 / self._t1 if self._t1 > MIN_THETA1 else None
-        trusted = (k is not None and k <= MAX_PLAUSIBLE_K and self._n >= self._min_points
-                   and span >= self._min_span)
+        trusted = fit_trusted(k, self._n, span, self._min_points, self._min_span)
         rel_se = math.inf
         if k is not None and self._n > 2:
             rel_se = math.sqrt(max(self._rss, 0.0) / (self._n - 2) * self._p11) / self._t1

@@ -5,17 +5,29 @@ from __future__ import annotations
 from service.config import WHEELS, BrakingConfig, VehicleConfig
 
 
-def total_road_force(accel_mps2: float, velocity_mps: float, vehicle: VehicleConfig) -> float:
-    """Sum of the tyres' longitudinal road forces Σ Fξ, N (negative when braking).
+class RoadForce:
+    """Sum of the tyres' longitudinal road forces Σ Fξ, N (negative when braking), from the
+    car's acceleration (m/s², negative when braking) and speed (m/s).
 
     Newton's second law, eq. 5.2: m·v̇ = −F_d − F_r + Σ Fξ, so Σ Fξ = m·a + c_d·v² + F_r, with
     aerodynamic drag F_d = c_d·v² and total rolling resistance F_r (both oppose forward motion).
+    The estimator calls it on every sample (the parameters are read once here).
     """
-    return (
-        vehicle.mass_kg * accel_mps2
-        + vehicle.drag_coefficient_kg_per_m * velocity_mps * velocity_mps
-        + vehicle.rolling_resistance_n
-    )
+
+    __slots__ = ("_drag", "_mass", "_rolling")
+
+    def __init__(self, vehicle: VehicleConfig) -> None:
+        self._mass = vehicle.mass_kg
+        self._drag = vehicle.drag_coefficient_kg_per_m
+        self._rolling = vehicle.rolling_resistance_n
+
+    def __call__(self, accel_mps2: float, velocity_mps: float) -> float:
+        return self._mass * accel_mps2 + self._drag * velocity_mps * velocity_mps + self._rolling
+
+
+def total_road_force(accel_mps2: float, velocity_mps: float, vehicle: VehicleConfig) -> float:
+    """Σ Fξ, N (:class:`RoadForce`, eq. 5.2) for one sample."""
+    return RoadForce(vehicle)(accel_mps2, velocity_mps)
 
 
 def brake_shares(braking: BrakingConfig) -> tuple[float, float, float, float]:

@@ -27,13 +27,12 @@ from collections import deque
 from dataclasses import dataclass, replace
 
 from service.config import WHEELS, EstimatorConfig, ManeuverConfig, Wheel
-from service.core.classifier import FrictionClass
+from service.core.classifier import Basis, FrictionClass
 from service.core.fusion import VehicleEstimate, fuse, plausibility_check, wheel_ratios
 from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker
 from service.core.reference import TierReference
 from service.core.slip import wheel_slip
 
-TRACTION_RATIO = "traction_ratio"
 MIN_CALIBRATION = 3
 """Calibrating accelerations before the traction tier gives verdicts."""
 
@@ -171,7 +170,7 @@ class TractionEstimator:
                 cls = FrictionClass.HIGH
         est = VehicleEstimate(
             friction_class=cls,
-            basis=TRACTION_RATIO if cls is not FrictionClass.NOT_AVAILABLE else None,
+            basis=Basis.TRACTION_RATIO if cls is not FrictionClass.NOT_AVAILABLE else None,
             mu_cut=self.mu_cut if fused is not None else None,
             ratio=fused.ratio if fused is not None else None,
             k=k_star * fused.ratio if fused is not None else None,

@@ -1,4 +1,4 @@
-"""The simulator loop: a :class:`~service.sim.maneuver.Program` driven by the car, measured by
+"""The simulator loop: a :class:`~service.sim.program.Program` driven by the car, measured by
 its sensors, and put on the bus as CAN frames, with the truth of every maneuver.
 
 Fixed-step integration (default 2 ms). The wheels are quasi-static: each braked wheel runs at
@@ -20,7 +20,6 @@ import can
 import numpy as np
 
 from service.sim.frames import FrameBuilder
-from service.sim.maneuver import BrakeManeuver, Program
 from service.sim.motion_sensors import (
     Accelerometer,
     AccelerometerConfig,
@@ -28,6 +27,7 @@ from service.sim.motion_sensors import (
     GnssReceiver,
     GradeProfile,
 )
+from service.sim.program import BrakeManeuver, Program
 from service.sim.sensors import (
     FaultConfig,
     FaultInjector,

@@ -30,15 +30,16 @@ from dataclasses import replace
 
 import numpy as np
 
-from service.sim.maneuver import BrakeManeuver, DrivingStyle, Program
+from service.errors import UsageError
+from service.sim.program import BrakeManeuver, DrivingStyle, Program
 from service.sim.surface import SURFACES, TireDrift, sample_surface
 
 FRONT_LEFT_SHARE = (1.0, 0.0, 0.0, 0.0)
 FOUR_WHEEL_SHARE = (0.35, 0.35, 0.15, 0.15)
 
 
-class ScenarioError(ValueError):
-    """An unknown scenario or impossible parameter (a usage error)."""
+class ScenarioError(UsageError):
+    """An unknown scenario or impossible parameter (exit 2, as any usage error)."""
 
 
 def _maneuver(

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from service.sim.drive import AccelerationTruth, ManeuverTruth
-from service.sim.maneuver import Program
+from service.sim.program import Program
 
 REPLAY_CONFIGS = {"front_left": "config.yaml", "four_wheel": "examples/four_wheel_braking.yaml"}
 """The configuration to replay a program with, by brake mode (a car with a speed sensor)."""
@@ -57,9 +57,3 @@ def truth_text(document: dict[str, Any]) -> str:
 def write_truth(path: Path, document: dict[str, Any]) -> None:
     """Write the truth file."""
     path.write_text(truth_text(document), encoding="utf-8")
-
-
-def load_truth(path: Path) -> dict[str, Any]:
-    """Read a truth file back."""
-    data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
-    return data

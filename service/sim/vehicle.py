@@ -11,7 +11,7 @@ Sign conventions: x points forward; a braking tire force is negative, as are bra
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 G = 9.81
 
@@ -63,16 +63,6 @@ class LoadTransfer:
         half = 0.5 * self.transfer_n
         n = p.static_load_n
         return (n[0] + half, n[1] + half, n[2] - half, n[3] - half)
-
-
-@dataclass
-class VehicleState:
-    """What is integrated: speed and position."""
-
-    v_mps: float
-    x_m: float = 0.0
-    accel_mps2: float = 0.0
-    loads_n: tuple[float, float, float, float] = field(default=(0.0, 0.0, 0.0, 0.0))
 
 
 def resistance_n(p: VehicleParams, v_mps: float, grade: float = 0.0) -> float:
