@@ -51,7 +51,6 @@ import can  # noqa: E402
 
 from service.can.mapping import build_input_mapping, build_output_spec  # noqa: E402
 from service.config import Config  # noqa: E402
-from service.core import differentiators as diffs  # noqa: E402
 from service.core.estimator import FrictionEstimator  # noqa: E402
 from service.core.fir import StreamingDifferentiator, StreamingFIR  # noqa: E402
 from service.core.ofd import design_ofd  # noqa: E402
@@ -60,6 +59,7 @@ from service.io.config_file import load_config  # noqa: E402
 from service.io.tap_cache import TapCache  # noqa: E402
 from service.processor import FrameProcessor  # noqa: E402
 from service.replay import Replayer  # noqa: E402
+from service.research import differentiators as diffs  # noqa: E402
 from service.sim.drive import ManeuverTruth, SimulationConfig, Simulator  # noqa: E402
 from service.sim.program import BrakeManeuver, Program  # noqa: E402
 from service.sim.scenario import FRONT_LEFT_SHARE, build_program  # noqa: E402

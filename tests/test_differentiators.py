@@ -1,4 +1,4 @@
-"""Streaming differentiators side by side (service.core.differentiators), PyNumDiff style.
+"""Streaming differentiators side by side (service.research.differentiators), PyNumDiff style.
 
 Every method is run through the same streaming interface (``push`` per sample, ``lag_samples``,
 ``reset``) on analytic signals whose derivatives are known:
@@ -25,7 +25,8 @@ import pytest
 from scipy.signal import savgol_coeffs
 
 from conftest import cached_design
-from service.core.differentiators import (
+from service.core.fir import StreamingDifferentiator, StreamingFIR
+from service.research.differentiators import (
     DIRTY_MIN_LAG,
     KALMAN_MIN_LAG,
     MAX_LAG,
@@ -40,7 +41,6 @@ from service.core.differentiators import (
     savitzky_golay,
     streaming_fir,
 )
-from service.core.fir import StreamingDifferentiator, StreamingFIR
 
 OFD_PARAMS = (40, 2e-4, 0.04, 1)
 

@@ -1,5 +1,5 @@
 """Tests of the Optimal FIR Derivative (service.core.ofd), the comparison differentiators
-(service.core.differentiators) and the streaming FIR (service.core.fir).
+(service.research.differentiators) and the streaming FIR (service.core.fir).
 
 Conventions used throughout (those of the modules): taps ``w`` apply to
 ``[x_n, x_{n-1}, ..., x_{n-m+1}]`` (tap i multiplies the sample i steps old, at time -i), give
@@ -24,14 +24,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.signal import savgol_coeffs
 
-from service.core.differentiators import (
+from service.core.fir import StreamingFIR
+from service.core.ofd import OFDDesign, design_ofd, worst_case_mse, worst_case_mse_lower_bound
+from service.errors import FilterDesignError
+from service.research.differentiators import (
     finite_difference,
     least_squares_slope,
     savitzky_golay,
 )
-from service.core.fir import StreamingFIR
-from service.core.ofd import OFDDesign, design_ofd, worst_case_mse, worst_case_mse_lower_bound
-from service.errors import FilterDesignError
 
 # Hypothesis: the first design of a session pays the ~1 s cvxpy import, so no deadline.
 FAST = settings(max_examples=40, deadline=None)

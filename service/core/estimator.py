@@ -10,7 +10,7 @@ Path of one sample (thesis chapter 5, figure 5.1)::
 
 Every quantity that meets in one (µ, s) point refers to the same instant n − L, where L is the
 differentiator's low-frequency group delay, −½·Σ i²·wᵢ for ramp-exact taps
-(:func:`service.core.differentiators.fir_lag`). The OFD's design delay d only fixes the target
+(:func:`service.core.fir.fir_lag`). The OFD's design delay d only fixes the target
 of the minimax problem (the difference x[n−d+1] − x[n−d]); at the thesis's noise level the
 optimal filter smooths across its window and its estimate of a slowly changing acceleration
 refers to L ≈ 17 samples back (d = 1, 40 taps), not to n − d + ½. Aligning slip to n − d + ½
@@ -196,7 +196,7 @@ class FrictionEstimator:
             them from the tap cache so that no design runs at start-up).
         differentiator: instead of ``taps``, any streaming differentiator (for comparing
             methods, thesis chapter 4): its ``lag_samples`` is the delay its estimate refers to
-            (for FIR taps, :func:`~service.core.differentiators.fir_lag`), and slip and
+            (for FIR taps, :func:`~service.core.fir.fir_lag`), and slip and
             velocity are aligned to it.
     """
 

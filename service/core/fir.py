@@ -91,7 +91,7 @@ class StreamingFIR:
     @property
     def lag_samples(self) -> float:
         """The delay its output refers to, samples (as given; see
-        :func:`service.core.differentiators.fir_lag`)."""
+        :func:`fir_lag`)."""
         return self._lag
 
     @property
