@@ -441,6 +441,8 @@ OUTPUT_CYCLE_S = (0.01, 10.0)
 """Cycle times the published frame may have, s: at 10 ms it is 100 frames/s, about 3 % of a
 500 kbit/s bus; faster, a catch-up after a stall floods the bus."""
 SpeedUnitName = Literal["km/h", "m/s", "mph", "rad/s", "rpm"]
+"""Speed units of wheel-speed and velocity signals (their spellings and conversions:
+:mod:`service.can.units`)."""
 
 
 class WheelSignalConfig(_Model):

@@ -7,9 +7,11 @@ multiplied by the wheel's effective radius (``estimator.vehicle.effective_radius
 from __future__ import annotations
 
 import math
-from typing import Literal
 
-SpeedUnit = Literal["km/h", "m/s", "mph", "rad/s", "rpm"]
+from service.config import SpeedUnitName
+
+SpeedUnit = SpeedUnitName
+"""A speed unit (the one list is :data:`service.config.SpeedUnitName`)."""
 
 _ALIASES: dict[str, SpeedUnit] = {
     "km/h": "km/h", "kph": "km/h", "kmh": "km/h", "km/hr": "km/h",
