@@ -9,12 +9,17 @@ import signal
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
 
 from service.config import EstimatorConfig
 from service.core.ofd import OFDDesign, design_ofd
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
+
+FAST = settings(max_examples=200, deadline=None,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+"""Hypothesis settings of the codec property tests (200 examples, no deadline)."""
 
 # In-process commands bind logging to the stream of the test that ran them; a record emitted
 # later (a python-can bus collected in another test: "was not properly shut down") would then

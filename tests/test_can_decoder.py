@@ -1,7 +1,7 @@
 """The input decoder: frames in, samples out, with every drop reason counted.
 
 Frames are built with cantools from the project DBC (and the CRC from the checksum module's
-catalogue-checked CRC-8, see test_can_codec.py); the real Toyota log is checked against the
+catalogue-checked CRC-8, see test_checksums.py); the real Toyota log is checked against the
 recording's own decoded speeds.
 """
 
