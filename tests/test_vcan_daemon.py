@@ -973,13 +973,13 @@ def test_sighup_reload_is_invisible_to_a_receiver(
     calibration (k*) goes on."""
     r = restarted
     before = r.ok_now()
+    time.sleep(1.0)  # frames of the old pipeline first
     err_before = len(r.daemon.stderr())
-    t0 = time.monotonic()
     os.kill(r.daemon.pid, signal.SIGHUP)
     done = wait_until(lambda: "configuration reloaded" in r.daemon.stderr()[err_before:], 60.0)
     assert done, r.daemon.stderr()[err_before:]
     time.sleep(1.0)
-    frames = r.monitor.rf(after=t0 - 1.0)
+    frames = r.monitor.rf(after=before.mono)  # from the first OK frame on
     assert r.daemon.alive() and len(frames) > 10
     steps = {(b.counter - a.counter) % 15 for a, b in itertools.pairwise(frames)}
     assert steps == {1}, [f.counter for f in frames]
