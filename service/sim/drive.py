@@ -130,6 +130,170 @@ class AccelerationTruth:
                 "demand_reached": round(self.demand_reached, 6)}
 
 
+class _DriveRun:
+    """One run of :meth:`Simulator.run`: the integrated state (time, speed, position), the
+    sensors' next sampling instants, and the frames in flight, ordered by arrival time."""
+
+    def __init__(self, sim: Simulator, on_frame: Callable[[can.Message], None]) -> None:
+        self.sim = sim
+        self.on_frame = on_frame
+        cfg = sim.config
+        self.t = 0.0
+        self.v = sim.program.maneuvers[0].v_start_mps if sim.program.maneuvers else 20.0
+        self.accel = 0.0
+        self.omegas = [self.v / r for r in sim.true_radius]
+        self.pending: list[tuple[float, int, can.Message]] = []
+        self.seq = 0
+        self.next_wheel = cfg.wheel_period_s
+        self.next_slow = cfg.slow_period_s
+        self.next_gnss = cfg.gnss.period_s
+        self.next_accel = cfg.accelerometer.period_s
+        self.x = 0.0
+        self.grade = 0.0
+        self.brake_state = (False, 0.0, False)  # pressed, pressure, ABS
+        self.wheel_tires: list[TireCurve] | None = None  # per wheel, when stiffnesses differ
+        self.t0 = cfg.t0
+
+    def emit(self, t_send: float, msg: can.Message) -> None:
+        """Queue ``msg``, sent at ``t_send`` (s into the drive), for its arrival time."""
+        msg.timestamp = self.t0 + self.sim.jitter.stamp(t_send)
+        heapq.heappush(self.pending, (msg.timestamp, self.seq, msg))
+        self.seq += 1
+
+    def flush(self, until: float) -> None:
+        """Deliver every queued frame that has arrived by ``until`` (s into the drive)."""
+        limit = self.t0 + until
+        pending = self.pending
+        while pending and pending[0][0] <= limit:
+            self.on_frame(heapq.heappop(pending)[2])
+
+    def advance(self, duration: float, demand_of: Callable[[float], float] | None,
+                target_v: float | None, tire: TireCurve | None,
+                truth: ManeuverTruth | None) -> None:
+        """Integrate for ``duration`` s (braking with ``demand_of(tau)``, or driving)."""
+        sim = self.sim
+        cfg = sim.config
+        p = cfg.vehicle
+        dt = cfg.step_s
+        motion = sim.program.motion_sensors
+        hilly = sim.program.hilly
+        driven = DRIVEN[sim.program.drive]
+        style = sim.program.style
+        shares = sim.program.brake_share
+        braked = [i for i in range(4) if shares[i] > 0.0]
+        wheel_tires = self.wheel_tires
+        emit = self.emit
+        omegas = self.omegas
+        t0 = self.t0
+        # The loop runs on locals (the state is written back at the end): per step of 1 ms.
+        t, v, accel, x, grade = self.t, self.v, self.accel, self.x, self.grade
+        next_wheel, next_slow = self.next_wheel, self.next_slow
+        next_gnss, next_accel = self.next_gnss, self.next_accel
+        brake_state = self.brake_state
+        tau = 0.0
+        abs_phase = 0.0
+        abs_on = False
+        while tau < duration:
+            loads = sim.load.step(accel, dt)
+            slips = [0.0, 0.0, 0.0, 0.0]
+            forces = [0.0, 0.0, 0.0, 0.0]
+            demand = demand_of(tau) if demand_of is not None else 0.0
+            pressure = 0.0
+            if demand > 0.0 and tire is not None and truth is not None:
+                # Brake force per wheel: the most utilised braked wheel (front-left) runs at
+                # ``demand``; the others follow the brake distribution.
+                total = demand * loads[0] / shares[0]
+                abs_now = False
+                for i in braked:
+                    mu_i = -shares[i] * total / loads[i]
+                    tire_i = wheel_tires[i] if wheel_tires is not None else tire
+                    slip = tire_i.slip_for_mu(mu_i) if -mu_i < cfg.abs_threshold * (
+                        tire_i.peak_mu) else None
+                    if slip is None:  # ABS: slip cycles around the peak
+                        abs_now = True
+                        cyc = 0.5 - 0.5 * math.cos(2.0 * math.pi * abs_phase)
+                        slip = -tire_i.peak_slip * (0.9 + 0.9 * cyc)
+                        mu_i = tire_i.mu(slip)
+                    slips[i] = slip
+                    forces[i] = mu_i * loads[i]
+                    if i == 0 and not abs_now and -mu_i > truth.demand_reached:
+                        truth.demand_reached = -mu_i
+                if abs_now:
+                    truth.locked = True
+                    abs_phase += cfg.abs_frequency_hz * dt
+                abs_on = abs_now
+                pressure = 120.0 * demand
+                fx = sum(forces)
+                sim._pedal = 0.0
+                sim._torque = 0.0
+            else:
+                # Drive: traction on the driven axle(s) to reach / hold the target speed.
+                res = resistance_n(p, v, grade)
+                want = res
+                if target_v is not None and v < target_v:
+                    ramp = style.traction_ramp_s
+                    gain = min(1.0, tau / ramp) if ramp > 0.0 else 1.0
+                    want = res + gain * sim._traction_mu * p.mass_kg * G * 0.5
+                mu_f = want / sum(loads[i] for i in driven)
+                acc = sim._accel_truth
+                if acc is not None and target_v is not None and mu_f > acc.demand_reached:
+                    acc.demand_reached = mu_f
+                # (no tire after the last maneuver: a nominal dry slope is close enough)
+                s_f = (tire.slip_for_mu(mu_f) or 0.0) if tire is not None else mu_f / 30.0
+                for i in driven:
+                    slips[i] = s_f
+                fx = want
+                sim._pedal = 100.0 * max(0.0, want) / (PEDAL_FULL_MU * p.mass_kg * G)
+                sim._torque = want * p.radius_m[0]
+            accel = (fx - resistance_n(p, v, grade)) / p.mass_kg
+            v_new = max(0.0, v + accel * dt)
+            t_new = t + dt
+            radius = sim.true_radius
+            new_omegas = [v_new * (1.0 + slips[i]) / radius[i] for i in range(4)]
+            for sensor, w0, w1 in zip(sim.sensors, omegas, new_omegas, strict=True):
+                sensor.advance(t, t_new, w0, w1)
+            omegas[:] = new_omegas
+            if motion:
+                xfer = sim.load.transfer_n
+                a_eq = -xfer * p.wheelbase_m / (p.mass_kg * p.cg_height_m)
+                sim.accelerometer.step(dt, accel, grade,
+                                        sim.accelerometer.pitch_rad(a_eq))
+                sim.gnss.step(v_new)
+            if hilly:
+                x += 0.5 * (v + v_new) * dt
+                grade = cfg.grade.grade(x, sim.grade_phases)
+            t, v = t_new, v_new
+            brake_state = (demand > 0.0, pressure, abs_on)
+            while next_wheel <= t + 1e-12:
+                if sim.series is not None:
+                    sim.series.append((t0 + next_wheel, v, accel))
+                sim._wheel_frame(next_wheel, emit)
+                next_wheel += cfg.wheel_period_s
+            while next_slow <= t + 1e-12:
+                sim._slow_frames(next_slow, v, brake_state, emit)
+                next_slow += cfg.slow_period_s
+            if motion:
+                while next_accel <= t + 1e-12:
+                    emit(next_accel + 0.002,
+                         sim.frames.vehicle_accel(0.0, sim.accelerometer.read()))
+                    next_accel += cfg.accelerometer.period_s
+                while next_gnss <= t + 1e-12:
+                    emit(next_gnss + 0.003, sim.frames.gnss_speed(0.0, sim.gnss.read()))
+                    next_gnss += cfg.gnss.period_s
+            tau += dt
+            if demand_of is not None and v < style.min_speed_after_brake_mps:
+                break
+            if target_v is not None and demand_of is None and v >= target_v:
+                break
+        self.t, self.v, self.accel, self.x, self.grade = t, v, accel, x, grade
+        self.next_wheel, self.next_slow = next_wheel, next_slow
+        self.next_gnss, self.next_accel = next_gnss, next_accel
+        self.brake_state = brake_state
+        self.flush(t - 0.05)  # every frame sent before this has arrived, jitter included
+
+
+
+
 class Simulator:
     """Runs a program; frames go to ``on_frame`` in timestamp order."""
 
@@ -172,151 +336,15 @@ class Simulator:
             progress: Callable[[int, int], None] | None = None) -> list[ManeuverTruth]:
         """Simulate the whole program; returns the truth of every maneuver."""
         cfg = self.config
-        p = cfg.vehicle
-        dt = cfg.step_s
-        t = 0.0
-        v = self.program.maneuvers[0].v_start_mps if self.program.maneuvers else 20.0
-        accel = 0.0
-        omegas = [v / r for r in self.true_radius]
-        pending: list[tuple[float, int, can.Message]] = []
-        seq = 0
-        next_wheel = cfg.wheel_period_s
-        next_slow = cfg.slow_period_s
-        next_gnss = cfg.gnss.period_s
-        next_accel = cfg.accelerometer.period_s
-        motion = self.program.motion_sensors
-        hilly = self.program.hilly
-        driven = DRIVEN[self.program.drive]
-        x = 0.0
-        grade = 0.0
-        brake_state = (False, 0.0, False)  # pressed, pressure, ABS
-        style = self.program.style
-        shares = self.program.brake_share
-        braked = [i for i in range(4) if shares[i] > 0.0]
-        t0 = cfg.t0
-
-        def emit(t_send: float, msg: can.Message) -> None:
-            nonlocal seq
-            msg.timestamp = t0 + self.jitter.stamp(t_send)
-            heapq.heappush(pending, (msg.timestamp, seq, msg))
-            seq += 1
-
-        def flush(until: float) -> None:
-            limit = t0 + until
-            while pending and pending[0][0] <= limit:
-                on_frame(heapq.heappop(pending)[2])
-
-        def advance(duration: float, demand_of: Callable[[float], float] | None,
-                    target_v: float | None, tire: TireCurve | None,
-                    truth: ManeuverTruth | None) -> None:
-            """Integrate for ``duration`` s (braking with ``demand_of(tau)``, or driving)."""
-            nonlocal t, v, accel, next_wheel, next_slow, next_gnss, next_accel, brake_state
-            nonlocal x, grade
-            tau = 0.0
-            abs_phase = 0.0
-            abs_on = False
-            while tau < duration:
-                loads = self.load.step(accel, dt)
-                slips = [0.0, 0.0, 0.0, 0.0]
-                forces = [0.0, 0.0, 0.0, 0.0]
-                demand = demand_of(tau) if demand_of is not None else 0.0
-                pressure = 0.0
-                if demand > 0.0 and tire is not None and truth is not None:
-                    # Brake force per wheel: the most utilised braked wheel (front-left) runs at
-                    # ``demand``; the others follow the brake distribution.
-                    total = demand * loads[0] / shares[0]
-                    abs_now = False
-                    for i in braked:
-                        mu_i = -shares[i] * total / loads[i]
-                        tire_i = wheel_tires[i] if wheel_tires is not None else tire
-                        slip = tire_i.slip_for_mu(mu_i) if -mu_i < cfg.abs_threshold * (
-                            tire_i.peak_mu) else None
-                        if slip is None:  # ABS: slip cycles around the peak
-                            abs_now = True
-                            cyc = 0.5 - 0.5 * math.cos(2.0 * math.pi * abs_phase)
-                            slip = -tire_i.peak_slip * (0.9 + 0.9 * cyc)
-                            mu_i = tire_i.mu(slip)
-                        slips[i] = slip
-                        forces[i] = mu_i * loads[i]
-                        if i == 0 and not abs_now and -mu_i > truth.demand_reached:
-                            truth.demand_reached = -mu_i
-                    if abs_now:
-                        truth.locked = True
-                        abs_phase += cfg.abs_frequency_hz * dt
-                    abs_on = abs_now
-                    pressure = 120.0 * demand
-                    fx = sum(forces)
-                    self._pedal = 0.0
-                    self._torque = 0.0
-                else:
-                    # Drive: traction on the driven axle(s) to reach / hold the target speed.
-                    res = resistance_n(p, v, grade)
-                    want = res
-                    if target_v is not None and v < target_v:
-                        ramp = style.traction_ramp_s
-                        gain = min(1.0, tau / ramp) if ramp > 0.0 else 1.0
-                        want = res + gain * self._traction_mu * p.mass_kg * G * 0.5
-                    mu_f = want / sum(loads[i] for i in driven)
-                    acc = self._accel_truth
-                    if acc is not None and target_v is not None and mu_f > acc.demand_reached:
-                        acc.demand_reached = mu_f
-                    # (no tire after the last maneuver: a nominal dry slope is close enough)
-                    s_f = (tire.slip_for_mu(mu_f) or 0.0) if tire is not None else mu_f / 30.0
-                    for i in driven:
-                        slips[i] = s_f
-                    fx = want
-                    self._pedal = 100.0 * max(0.0, want) / (PEDAL_FULL_MU * p.mass_kg * G)
-                    self._torque = want * p.radius_m[0]
-                accel = (fx - resistance_n(p, v, grade)) / p.mass_kg
-                v_new = max(0.0, v + accel * dt)
-                t_new = t + dt
-                radius = self.true_radius
-                new_omegas = [v_new * (1.0 + slips[i]) / radius[i] for i in range(4)]
-                for sensor, w0, w1 in zip(self.sensors, omegas, new_omegas, strict=True):
-                    sensor.advance(t, t_new, w0, w1)
-                omegas[:] = new_omegas
-                if motion:
-                    xfer = self.load.transfer_n
-                    a_eq = -xfer * p.wheelbase_m / (p.mass_kg * p.cg_height_m)
-                    self.accelerometer.step(dt, accel, grade,
-                                            self.accelerometer.pitch_rad(a_eq))
-                    self.gnss.step(v_new)
-                if hilly:
-                    x += 0.5 * (v + v_new) * dt
-                    grade = cfg.grade.grade(x, self.grade_phases)
-                t, v = t_new, v_new
-                brake_state = (demand > 0.0, pressure, abs_on)
-                while next_wheel <= t + 1e-12:
-                    if self.series is not None:
-                        self.series.append((t0 + next_wheel, v, accel))
-                    self._wheel_frame(next_wheel, emit)
-                    next_wheel += cfg.wheel_period_s
-                while next_slow <= t + 1e-12:
-                    self._slow_frames(next_slow, v, brake_state, emit)
-                    next_slow += cfg.slow_period_s
-                if motion:
-                    while next_accel <= t + 1e-12:
-                        emit(next_accel + 0.002,
-                             self.frames.vehicle_accel(0.0, self.accelerometer.read()))
-                        next_accel += cfg.accelerometer.period_s
-                    while next_gnss <= t + 1e-12:
-                        emit(next_gnss + 0.003, self.frames.gnss_speed(0.0, self.gnss.read()))
-                        next_gnss += cfg.gnss.period_s
-                tau += dt
-                if demand_of is not None and v < style.min_speed_after_brake_mps:
-                    break
-                if target_v is not None and demand_of is None and v >= target_v:
-                    break
-            flush(t - 0.05)  # every frame sent before this has arrived, jitter included
-
+        run = _DriveRun(self, on_frame)
+        t0 = run.t0
         maneuvers = self.program.maneuvers
         factors = self.program.wheel_stiffness
-        wheel_tires: list[TireCurve] | None = None
         for n, m in enumerate(maneuvers):
             tire = make_tire(m.surface, cfg.tire_model)
-            wheel_tires = None
+            run.wheel_tires = None
             if any(f != 1.0 for f in factors):
-                wheel_tires = [
+                run.wheel_tires = [
                     make_tire(replace(m.surface, stiffness=m.surface.stiffness * f),
                               cfg.tire_model)
                     for f in factors
@@ -324,25 +352,25 @@ class Simulator:
             # Back up to speed, cruise, then brake.
             self._traction_mu = (m.traction_mu if m.traction_mu is not None
                                  else self.program.style.traction_mu)
-            if v < m.v_start_mps - 0.5:
+            if run.v < m.v_start_mps - 0.5:
                 self._accel_truth = AccelerationTruth(
                     n, m.surface.surface, SURFACES[m.surface.surface].lubricated,
-                    m.surface.mu_max, t0 + t)
-            advance(120.0, None, m.v_start_mps, tire, None)
+                    m.surface.mu_max, t0 + run.t)
+            run.advance(120.0, None, m.v_start_mps, tire, None)
             if self._accel_truth is not None:
-                self._accel_truth.t_end = t0 + t
+                self._accel_truth.t_end = t0 + run.t
                 self.accelerations.append(self._accel_truth)
                 self._accel_truth = None
-            advance(m.cruise_s, None, None, tire, None)
-            truth = self._truth(m, t0 + t, tire)
-            advance(m.duration_s, m.demand, None, tire, truth)
-            truth.t_end = t0 + t
+            run.advance(m.cruise_s, None, None, tire, None)
+            truth = self._truth(m, t0 + run.t, tire)
+            run.advance(m.duration_s, m.demand, None, tire, truth)
+            truth.t_end = t0 + run.t
             self.truth.append(truth)
             if progress is not None:
                 progress(n + 1, len(maneuvers))
-        advance(cfg.end_cruise_s, None, None, None, None)
-        flush(math.inf)
-        self.sim_time_s = t
+        run.advance(cfg.end_cruise_s, None, None, None, None)
+        run.flush(math.inf)
+        self.sim_time_s = run.t
         return self.truth
 
     # -- frames ------------------------------------------------------------------------------
