@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +37,15 @@ from service.can.database import (
 )
 from service.can.signals import SignalLayout, layout_of
 from service.can.units import SpeedUnit, normalise_unit, to_mps_factor
-from service.config import INPUT_CYCLE_S, OUTPUT_CYCLE_S, WHEELS, CanConfig, Config, MessageConfig
+from service.config import (
+    INPUT_CYCLE_S,
+    OUTPUT_CYCLE_S,
+    WHEELS,
+    CanConfig,
+    Config,
+    MessageConfig,
+    VelocitySignalConfig,
+)
 from service.errors import ConfigError
 from service.spelling import did_you_mean
 
@@ -324,19 +332,67 @@ def _resolve_dbc(config_path: Path | None, value: str) -> Path:
     return path.resolve()
 
 
-def build_input_mapping(
-    config: Config, config_path: Path | None = None, db: LoadedDatabase | None = None
-) -> InputMapping:
-    """Resolve ``config.can`` against its DBC.
+@dataclass
+class _Roles:
+    """The signals mapped into one input message, while the mapping is resolved."""
 
-    Raises:
-        ConfigError: one line per problem, each naming the config field.
-    """
-    can_cfg: CanConfig = config.can
-    if db is None:
-        path = PROJECT_DBC if can_cfg.dbc is None else _resolve_dbc(config_path, can_cfg.dbc)
-        db = load_dbc(path, "can.dbc")
-    problems: list[Problem] = []
+    msg: Any
+    wheels: list[tuple[int, ScaledSignal]] = field(default_factory=list)
+    velocity: ScaledSignal | None = None
+    qualifier: tuple[SignalLayout, frozenset[int]] | None = None
+    switch: SignalLayout | None = None
+    pressure: SignalLayout | None = None
+    abs: SignalLayout | None = None
+    accel: ScaledSignal | None = None
+    gnss: ScaledSignal | None = None
+    pedal: SignalLayout | None = None
+    torque: SignalLayout | None = None
+
+    def layouts(self) -> list[SignalLayout]:
+        """Every mapped signal's layout (their bits must not overlap)."""
+        out = [s.layout for _, s in self.wheels]
+        if self.velocity is not None:
+            out.append(self.velocity.layout)
+        if self.qualifier is not None:
+            out.append(self.qualifier[0])
+        out += [x for x in (self.switch, self.pressure, self.abs, self.pedal, self.torque) if x]
+        out += [x.layout for x in (self.accel, self.gnss) if x]
+        return out
+
+
+class _Resolver:
+    """What every role's resolver shares: the DBC, the problems found so far, and the
+    messages roles were mapped into (a message refused once is reported once)."""
+
+    def __init__(self, config: Config, db: LoadedDatabase) -> None:
+        self.config = config
+        self.db = db
+        self.problems: list[Problem] = []
+        self.roles: dict[str, _Roles] = {}
+        self.refused: set[str] = set()
+
+    def entry(self, name: str, field: str) -> _Roles | None:
+        """The roles of message ``name`` (``field``: the config key naming it)."""
+        if name in self.roles:
+            return self.roles[name]
+        msg = None if name in self.refused else _message(self.db, name, field, self.problems)
+        if msg is None:
+            self.refused.add(name)
+            return None
+        self.roles[name] = _Roles(msg)
+        return self.roles[name]
+
+    def layout(self, entry: _Roles, signal: str, field: str, hint: str = ""
+               ) -> SignalLayout | None:
+        return _layout(entry.msg, signal, field, self.problems, hint)
+
+
+# -- one resolver per role ------------------------------------------------------------------
+
+
+def _ground_speed_problems(config: Config, problems: list[Problem]) -> None:
+    """Braking verdicts need exactly one source of ground speed."""
+    can_cfg = config.can
     refs = config.estimator.velocity.reference_wheels
     if refs and can_cfg.velocity is not None:
         problems.append(("can.velocity", "set, but estimator.velocity.reference_wheels "
@@ -352,187 +408,216 @@ def build_input_mapping(
     if refs and can_cfg.acceleration is not None:
         problems.append(("can.acceleration", "set, but estimator.velocity.reference_wheels "
                          f"({', '.join(refs)}) already gives the ground speed; remove one"))
-    radii = config.estimator.vehicle.effective_radius_m
-    roles: dict[str, dict[str, Any]] = {}
-    refused: set[str] = set()  # reported once, not once per role
 
-    def role_entry(name: str, field: str) -> dict[str, Any] | None:
-        if name in roles:
-            return roles[name]
-        msg = None if name in refused else _message(db, name, field, problems)
-        if msg is None:
-            refused.add(name)
-            return None
-        roles[name] = {"msg": msg, "wheels": [], "velocity": None, "qualifier": None,
-                       "switch": None, "pressure": None, "abs": None, "accel": None,
-                       "gnss": None, "pedal": None, "torque": None}
-        return roles[name]
 
+def _resolve_wheels(r: _Resolver) -> None:
+    radii = r.config.estimator.vehicle.effective_radius_m.as_tuple()
     for i, wheel in enumerate(WHEELS):
-        wcfg = can_cfg.wheels[wheel]
+        wcfg = r.config.can.wheels[wheel]
         base = f"can.wheels.{wheel}"
-        entry = role_entry(wcfg.message, f"{base}.message")
+        entry = r.entry(wcfg.message, f"{base}.message")
         if entry is None:
             continue
-        layout = _layout(entry["msg"], wcfg.signal, f"{base}.signal", problems, wheel)
+        layout = r.layout(entry, wcfg.signal, f"{base}.signal", wheel)
         if layout is not None:
-            factor = _speed_factor(layout, wcfg.unit, radii.as_tuple()[i], f"{base}.unit",
-                                   problems)
-            _check_speed_signal(db, entry["msg"], layout, factor, f"{base}.signal", problems)
-            entry["wheels"].append((i, ScaledSignal(layout, factor)))
+            factor = _speed_factor(layout, wcfg.unit, radii[i], f"{base}.unit", r.problems)
+            _check_speed_signal(r.db, entry.msg, layout, factor, f"{base}.signal", r.problems)
+            entry.wheels.append((i, ScaledSignal(layout, factor)))
 
-    for role, vcfg in (("velocity", can_cfg.velocity), ("gnss", can_cfg.gnss_speed)):
-        if vcfg is None:
-            continue
-        base = "can.velocity" if role == "velocity" else "can.gnss_speed"
-        entry = role_entry(vcfg.message, f"{base}.message")
-        if entry is None:
-            continue
-        layout = _layout(entry["msg"], vcfg.signal, f"{base}.signal", problems)
-        unit = vcfg.unit or (normalise_unit(layout.unit) if layout is not None else None)
-        if layout is not None and unit in ("rad/s", "rpm"):
-            problems.append((f"{base}.unit", f"{layout.name} is in {unit}: a ground "
-                             "speed must be a linear speed (km/h, m/s or mph)"))
-        elif layout is not None:
-            entry[role] = ScaledSignal(
-                layout, _speed_factor(layout, vcfg.unit, 1.0, f"{base}.unit", problems)
-            )
-            _check_speed_signal(db, entry["msg"], layout, entry[role].to_si, f"{base}.signal",
-                                problems)
-        if vcfg.qualifier is not None:
-            if role == "gnss":
-                problems.append((f"{base}.qualifier", "not supported for the GNSS speed"))
-                continue
-            q = _layout(entry["msg"], vcfg.qualifier.signal, f"{base}.qualifier.signal",
-                        problems)
-            beyond = [r for r in vcfg.qualifier.ok_raw if q is not None and r > q.mask]
-            if beyond:
-                problems.append((f"{base}.qualifier.ok_raw", f"{beyond} can never be raw values "
-                                 f"of {vcfg.qualifier.signal} (0-{q.mask if q else 0}): the "
-                                 "speed would never count as valid"))
-            elif q is not None:
-                entry["qualifier"] = (q, frozenset(vcfg.qualifier.ok_raw))
 
-    if can_cfg.acceleration is not None:
-        acfg = can_cfg.acceleration
-        entry = role_entry(acfg.message, "can.acceleration.message")
-        if entry is not None:
-            layout = _layout(entry["msg"], acfg.signal, "can.acceleration.signal", problems)
-            if layout is not None and acfg.valid_range is not None:
-                layout = replace(layout, minimum=acfg.valid_range[0],
-                                 maximum=acfg.valid_range[1])
-            if layout is not None:
-                factor = _accel_factor(layout, acfg.unit, "can.acceleration.unit", problems)
-                entry["accel"] = ScaledSignal(layout, factor * acfg.sign)
+def _resolve_speed(r: _Resolver, vcfg: VelocitySignalConfig, base: str, gnss: bool) -> None:
+    """``can.velocity`` or ``can.gnss_speed``: a linear speed, with an optional qualifier
+    (velocity only)."""
+    entry = r.entry(vcfg.message, f"{base}.message")
+    if entry is None:
+        return
+    problems = r.problems
+    layout = r.layout(entry, vcfg.signal, f"{base}.signal")
+    unit = vcfg.unit or (normalise_unit(layout.unit) if layout is not None else None)
+    if layout is not None and unit in ("rad/s", "rpm"):
+        problems.append((f"{base}.unit", f"{layout.name} is in {unit}: a ground "
+                         "speed must be a linear speed (km/h, m/s or mph)"))
+    elif layout is not None:
+        scaled = ScaledSignal(layout, _speed_factor(layout, vcfg.unit, 1.0, f"{base}.unit",
+                                                    problems))
+        if gnss:
+            entry.gnss = scaled
+        else:
+            entry.velocity = scaled
+        _check_speed_signal(r.db, entry.msg, layout, scaled.to_si, f"{base}.signal", problems)
+    if vcfg.qualifier is None:
+        return
+    if gnss:
+        problems.append((f"{base}.qualifier", "not supported for the GNSS speed"))
+        return
+    q = r.layout(entry, vcfg.qualifier.signal, f"{base}.qualifier.signal")
+    beyond = [raw for raw in vcfg.qualifier.ok_raw if q is not None and raw > q.mask]
+    if beyond:
+        problems.append((f"{base}.qualifier.ok_raw", f"{beyond} can never be raw values "
+                         f"of {vcfg.qualifier.signal} (0-{q.mask if q else 0}): the "
+                         "speed would never count as valid"))
+    elif q is not None:
+        entry.qualifier = (q, frozenset(vcfg.qualifier.ok_raw))
 
-    if can_cfg.drive is not None:
-        dcfg = can_cfg.drive
-        entry = role_entry(dcfg.message, "can.drive.message")
-        if entry is not None:
-            for role, signal in (("pedal", dcfg.accel_pedal), ("torque", dcfg.drive_torque)):
-                if signal is not None:
-                    field = "can.drive." + ("accel_pedal" if role == "pedal" else "drive_torque")
-                    entry[role] = _layout(entry["msg"], signal, field, problems)
 
-    if can_cfg.brake is not None:
-        bcfg = can_cfg.brake
-        entry = role_entry(bcfg.message, "can.brake.message")
-        if entry is not None:
-            for role, signal in (("switch", bcfg.switch), ("pressure", bcfg.pressure),
-                                 ("abs", bcfg.abs_active)):
-                if signal is not None:
-                    field = "can.brake." + ("abs_active" if role == "abs" else role)
-                    entry[role] = _layout(entry["msg"], signal, field, problems)
+def _resolve_acceleration(r: _Resolver) -> None:
+    acfg = r.config.can.acceleration
+    if acfg is None:
+        return
+    entry = r.entry(acfg.message, "can.acceleration.message")
+    if entry is None:
+        return
+    layout = r.layout(entry, acfg.signal, "can.acceleration.signal")
+    if layout is not None and acfg.valid_range is not None:
+        layout = replace(layout, minimum=acfg.valid_range[0], maximum=acfg.valid_range[1])
+    if layout is not None:
+        factor = _accel_factor(layout, acfg.unit, "can.acceleration.unit", r.problems)
+        entry.accel = ScaledSignal(layout, factor * acfg.sign)
 
+
+def _resolve_layouts(r: _Resolver, message: str, base: str,
+                     signals: tuple[tuple[str, str, str | None], ...]) -> None:
+    """Plain signals of one message: ``(attribute of _Roles, config key, signal name)``."""
+    entry = r.entry(message, f"{base}.message")
+    if entry is None:
+        return
+    for attr, key, signal in signals:
+        if signal is not None:
+            setattr(entry, attr, r.layout(entry, signal, f"{base}.{key}"))
+
+
+def _resolve_drive(r: _Resolver) -> None:
+    dcfg = r.config.can.drive
+    if dcfg is not None:
+        _resolve_layouts(r, dcfg.message, "can.drive", (
+            ("pedal", "accel_pedal", dcfg.accel_pedal),
+            ("torque", "drive_torque", dcfg.drive_torque)))
+
+
+def _resolve_brake(r: _Resolver) -> None:
+    bcfg = r.config.can.brake
+    if bcfg is not None:
+        _resolve_layouts(r, bcfg.message, "can.brake", (
+            ("switch", "switch", bcfg.switch), ("pressure", "pressure", bcfg.pressure),
+            ("abs", "abs_active", bcfg.abs_active)))
+
+
+def _resolve_integrity(r: _Resolver, name: str, entry: _Roles, mcfg: MessageConfig,
+                       layouts: list[SignalLayout]
+                       ) -> tuple[CounterSpec | None, ChecksumSpec | None]:
+    """``can.messages.NAME.counter`` and ``.checksum`` (their layouts join ``layouts``)."""
+    field = f"can.messages.{name}"
+    problems = r.problems
+    counter = checksum = None
+    if mcfg.counter is not None:
+        lay = r.layout(entry, mcfg.counter.signal, f"{field}.counter.signal")
+        if lay is not None:
+            if mcfg.counter.modulus > lay.mask + 1:
+                problems.append((f"{field}.counter.modulus", f"{lay.name} has only "
+                                 f"{lay.mask + 1} values"))
+            counter = CounterSpec(lay, mcfg.counter.modulus, mcfg.counter.max_delta)
+            layouts.append(lay)
+    if mcfg.checksum is not None:
+        ccfg = mcfg.checksum
+        lay = r.layout(entry, ccfg.signal, f"{field}.checksum.signal")
+        if lay is not None:
+            byte = _crc_byte(lay)
+            data_id = (ccfg.data_id if ccfg.data_id is not None else
+                       _data_id(r.db, entry.msg, f"{field}.checksum.data_id", problems))
+            if byte is None:
+                problems.append((f"{field}.checksum.signal",
+                                 f"{lay.name} does not occupy exactly one byte"))
+            elif ccfg.algorithm == "e2e_crc8_j1850" and data_id is None:
+                problems.append((f"{field}.checksum.data_id", f"no data_id given and "
+                                 f"the DBC has no E2EDataID attribute for {name}"))
+            else:
+                checksum = ChecksumSpec(lay, ccfg.algorithm, CHECKSUMS[ccfg.algorithm],
+                                        byte, data_id or 0)
+                layouts.append(lay)
+    return counter, checksum
+
+
+def _mapped_message(r: _Resolver, name: str, entry: _Roles) -> MappedMessage:
+    """One input message compiled: cycle, timeout, integrity checks and every role."""
+    config, db, problems = r.config, r.db, r.problems
+    msg = entry.msg
+    mcfg = config.can.messages.get(name, MessageConfig())
+    field = f"can.messages.{name}"
+    cycle = mcfg.cycle_time_s
+    if cycle is None:
+        cycle = _cycle_s(db, msg, f"{field}.cycle_time_s", INPUT_CYCLE_S, problems)
+    if cycle is None and entry.wheels:
+        cycle = config.estimator.sampling.period_s
+    if cycle is None:
+        problems.append((f"{field}.cycle_time_s", f"the DBC gives no GenMsgCycleTime for "
+                         f"{name}; set can.messages.{name}.cycle_time_s"))
+        cycle = 1.0
+    layouts = entry.layouts()
+    counter, checksum = _resolve_integrity(r, name, entry, mcfg, layouts)
+    _check_signals(db, msg, layouts, field, problems)
+    _check_timing(config, name, bool(entry.wheels), cycle, mcfg, field, problems)
+    acfg = config.can.acceleration
+    return MappedMessage(
+        name=name,
+        frame_id=int(msg.frame_id),
+        is_extended=bool(msg.is_extended_frame),
+        length=int(msg.length),
+        cycle_s=cycle,
+        timeout_s=cycle * mcfg.timeout_cycles,
+        big_endian=any(lay.big_endian for lay in layouts),
+        little_endian=any(not lay.big_endian for lay in layouts),
+        wheels=tuple(entry.wheels),
+        velocity=entry.velocity,
+        velocity_qualifier=entry.qualifier,
+        brake_switch=entry.switch,
+        brake_pressure=entry.pressure,
+        abs_active=entry.abs,
+        counter=counter,
+        checksum=checksum,
+        acceleration=entry.accel,
+        acceleration_offset=(acfg.offset_mps2 if entry.accel is not None and acfg is not None
+                             else 0.0),
+        gnss_speed=entry.gnss,
+        accel_pedal=entry.pedal,
+        drive_torque=entry.torque,
+    )
+
+
+def build_input_mapping(
+    config: Config, config_path: Path | None = None, db: LoadedDatabase | None = None
+) -> InputMapping:
+    """Resolve ``config.can`` against its DBC: each role by its resolver, then each message
+    the roles landed in (cycle, integrity, layout and timing checks).
+
+    Raises:
+        ConfigError: one line per problem, each naming the config field.
+    """
+    can_cfg: CanConfig = config.can
+    if db is None:
+        path = PROJECT_DBC if can_cfg.dbc is None else _resolve_dbc(config_path, can_cfg.dbc)
+        db = load_dbc(path, "can.dbc")
+    r = _Resolver(config, db)
+    _ground_speed_problems(config, r.problems)
+    _resolve_wheels(r)
+    if can_cfg.velocity is not None:
+        _resolve_speed(r, can_cfg.velocity, "can.velocity", gnss=False)
+    if can_cfg.gnss_speed is not None:
+        _resolve_speed(r, can_cfg.gnss_speed, "can.gnss_speed", gnss=True)
+    _resolve_acceleration(r)
+    _resolve_drive(r)
+    _resolve_brake(r)
     for name in can_cfg.messages:
-        if name not in roles and name not in refused:
-            problems.append((f"can.messages.{name}", f"message {name!r} carries no mapped "
-                             "signal (map a wheel, velocity, acceleration, brake or drive "
-                             "signal in it, or remove it)"))
+        if name not in r.roles and name not in r.refused:
+            r.problems.append((f"can.messages.{name}", f"message {name!r} carries no mapped "
+                               "signal (map a wheel, velocity, acceleration, brake or drive "
+                               "signal in it, or remove it)"))
 
     messages: dict[tuple[int, bool], MappedMessage] = {}
     wheel_keys: list[tuple[int, bool]] = []
-    velocity_key: tuple[int, bool] | None = None
-    brake_key: tuple[int, bool] | None = None
-    accel_key: tuple[int, bool] | None = None
-    gnss_key: tuple[int, bool] | None = None
-    drive_key: tuple[int, bool] | None = None
-    for name, entry in roles.items():
-        msg = entry["msg"]
-        mcfg = can_cfg.messages.get(name, MessageConfig())
-        field = f"can.messages.{name}"
-        cycle = mcfg.cycle_time_s
-        if cycle is None:
-            cycle = _cycle_s(db, msg, f"{field}.cycle_time_s", INPUT_CYCLE_S, problems)
-        if cycle is None and entry["wheels"]:
-            cycle = config.estimator.sampling.period_s
-        if cycle is None:
-            problems.append((f"{field}.cycle_time_s", f"the DBC gives no GenMsgCycleTime for "
-                             f"{name}; set can.messages.{name}.cycle_time_s"))
-            cycle = 1.0
-        layouts = [s.layout for _, s in entry["wheels"]]
-        if entry["velocity"] is not None:
-            layouts.append(entry["velocity"].layout)
-        if entry["qualifier"] is not None:
-            layouts.append(entry["qualifier"][0])
-        layouts += [x for x in (entry["switch"], entry["pressure"], entry["abs"], entry["pedal"],
-                                entry["torque"]) if x]
-        layouts += [x.layout for x in (entry["accel"], entry["gnss"]) if x]
-        counter = checksum = None
-        if mcfg.counter is not None:
-            lay = _layout(msg, mcfg.counter.signal, f"{field}.counter.signal", problems)
-            if lay is not None:
-                if mcfg.counter.modulus > lay.mask + 1:
-                    problems.append((f"{field}.counter.modulus", f"{lay.name} has only "
-                                     f"{lay.mask + 1} values"))
-                counter = CounterSpec(lay, mcfg.counter.modulus, mcfg.counter.max_delta)
-                layouts.append(lay)
-        if mcfg.checksum is not None:
-            ccfg = mcfg.checksum
-            lay = _layout(msg, ccfg.signal, f"{field}.checksum.signal", problems)
-            if lay is not None:
-                byte = _crc_byte(lay)
-                data_id = (ccfg.data_id if ccfg.data_id is not None else
-                           _data_id(db, msg, f"{field}.checksum.data_id", problems))
-                if byte is None:
-                    problems.append((f"{field}.checksum.signal",
-                                     f"{lay.name} does not occupy exactly one byte"))
-                elif ccfg.algorithm == "e2e_crc8_j1850" and data_id is None:
-                    problems.append((f"{field}.checksum.data_id", f"no data_id given and "
-                                     f"the DBC has no E2EDataID attribute for {name}"))
-                else:
-                    checksum = ChecksumSpec(lay, ccfg.algorithm, CHECKSUMS[ccfg.algorithm],
-                                            byte, data_id or 0)
-                    layouts.append(lay)
-        _check_signals(db, msg, layouts, field, problems)
-        _check_timing(config, name, entry, cycle, mcfg, field, problems)
-        key = (int(msg.frame_id), bool(msg.is_extended_frame))
-        mapped = MappedMessage(
-            name=name,
-            frame_id=key[0],
-            is_extended=key[1],
-            length=int(msg.length),
-            cycle_s=cycle,
-            timeout_s=cycle * mcfg.timeout_cycles,
-            big_endian=any(lay.big_endian for lay in layouts),
-            little_endian=any(not lay.big_endian for lay in layouts),
-            wheels=tuple(entry["wheels"]),
-            velocity=entry["velocity"],
-            velocity_qualifier=entry["qualifier"],
-            brake_switch=entry["switch"],
-            brake_pressure=entry["pressure"],
-            abs_active=entry["abs"],
-            counter=counter,
-            checksum=checksum,
-            acceleration=entry["accel"],
-            acceleration_offset=(
-                can_cfg.acceleration.offset_mps2 if entry["accel"] is not None
-                and can_cfg.acceleration is not None else 0.0
-            ),
-            gnss_speed=entry["gnss"],
-            accel_pedal=entry["pedal"],
-            drive_torque=entry["torque"],
-        )
+    velocity_key = brake_key = accel_key = gnss_key = drive_key = None
+    for name, entry in r.roles.items():
+        mapped = _mapped_message(r, name, entry)
+        key = (mapped.frame_id, mapped.is_extended)
         messages[key] = mapped
         if mapped.wheels:
             wheel_keys.append(key)
@@ -546,8 +631,9 @@ def build_input_mapping(
             gnss_key = key
         if mapped.accel_pedal is not None or mapped.drive_torque is not None:
             drive_key = key
-    if problems:
-        raise ConfigError([f"{field}: {text}" for field, text in problems])
+    if r.problems:
+        raise ConfigError([f"{field}: {text}" for field, text in r.problems])
+    ground = can_cfg.velocity is not None and can_cfg.velocity.kind == "ground"
     return InputMapping(messages, tuple(wheel_keys), velocity_key, brake_key, db.source,
                         accel_key, gnss_key, drive_key, ground)
 
@@ -582,7 +668,7 @@ def ground_speed_source(config: Config, mapping: InputMapping) -> str:
             f"withheld when its uncertainty is too large for the slip{note}")
 
 
-def _check_timing(config: Config, name: str, entry: dict[str, Any], cycle: float,
+def _check_timing(config: Config, name: str, has_wheels: bool, cycle: float,
                   mcfg: MessageConfig, field: str, problems: list[Problem]) -> None:
     """A message's freshness must be a car's, and wheel speeds must come often enough that
     consecutive samples do not restart the filters."""
@@ -592,7 +678,7 @@ def _check_timing(config: Config, name: str, entry: dict[str, Any], cycle: float
                          f"{timeout:g} s ({mcfg.timeout_cycles:g} cycles of {cycle:g} s); at "
                          f"most {MAX_TIMEOUT_S:g} s"))
     max_gap = config.estimator.sampling.max_gap_s
-    if entry["wheels"] and 1.5 * cycle > max_gap:
+    if has_wheels and 1.5 * cycle > max_gap:
         problems.append((f"{field}.cycle_time_s", f"{name} carries wheel speeds every "
                          f"{cycle:g} s, but estimator.sampling.max_gap_s is {max_gap:g} s: "
                          "every sample would restart the filters (max_gap_s must be at least "
