@@ -15,7 +15,6 @@ the estimator restarts on it. No timestamp difference is ever divided by.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -79,9 +78,7 @@ _WheelField = tuple[int, bool, int, int, int, float, float, float, float, frozen
 
 def _wheel_field(index: int, sig: ScaledSignal) -> _WheelField:
     lay = sig.layout
-    tol = abs(lay.scale) * 1e-6
-    lo = -math.inf if lay.minimum is None else lay.minimum - tol
-    hi = math.inf if lay.maximum is None else lay.maximum + tol
+    lo, hi = lay.valid_bounds()
     return (index, lay.big_endian, lay.shift, lay.mask, lay.sign_bit, lay.scale, lay.offset,
             lo, hi, lay.invalid_raw, sig.to_si, "sna " + lay.name, "out_of_range " + lay.name)
 
@@ -193,6 +190,8 @@ class InputDecoder:
         state.last_rx = t_s
 
         wheels = self._wheels
+        # SignalLayout.raw, .physical and .in_range inlined over flattened fields: the per-frame
+        # loop of every wheel (equal to them and to cantools: tests/test_can_decoder.py).
         for (index, is_big, shift, mask, sign_bit, scale, offset, lo, hi, invalid, to_si,
              sna_key, range_key) in state.wheel_fields:
             raw = ((big if is_big else little) >> shift) & mask
@@ -297,7 +296,7 @@ class InputDecoder:
         if raw in lay.invalid_raw:
             self.stats.invalid("sna " + lay.name)
             return None
-        phys = raw * lay.scale + lay.offset
+        phys = lay.physical(raw)
         if not lay.in_range(phys):
             self.stats.invalid("out_of_range " + lay.name)
             return None

@@ -65,14 +65,19 @@ class SignalLayout:
         """Scaled value ``raw · factor + offset``."""
         return raw * self.scale + self.offset
 
+    def valid_bounds(self) -> tuple[float, float]:
+        """The DBC's [min|max] widened by a tiny tolerance for rounding (±inf where unset)."""
+        tol = abs(self.scale) * 1e-6
+        lo = -math.inf if self.minimum is None else self.minimum - tol
+        hi = math.inf if self.maximum is None else self.maximum + tol
+        return lo, hi
+
     def in_range(self, value: float) -> bool:
-        """``value`` is finite and inside the DBC's [min|max] (a tiny tolerance for rounding)."""
+        """``value`` is finite and inside :meth:`valid_bounds`."""
         if not math.isfinite(value):
             return False
-        tol = abs(self.scale) * 1e-6
-        if self.minimum is not None and value < self.minimum - tol:
-            return False
-        return not (self.maximum is not None and value > self.maximum + tol)
+        lo, hi = self.valid_bounds()
+        return lo <= value <= hi
 
 
 def invalid_raw_values(choices: Any) -> frozenset[int]:
