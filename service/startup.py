@@ -107,7 +107,6 @@ class Pipeline:
     startup: Startup
     mapping: InputMapping
     output: OutputSpec
-    warnings: tuple[str, ...]
 
 
 def build_pipeline(
@@ -134,13 +133,13 @@ def build_pipeline(
         tap_cache_dir=tap_cache_dir, own_state=own_state,
         not_state=[("DBC", mapping.database.path), ("output DBC", output.database.path)],
     )
-    warnings = [w for w in (mapping.database.warning, output.database.warning) if w]
-    for w in warnings:
-        log.warning("%s", w)
+    for w in (mapping.database.warning, output.database.warning):
+        if w:
+            log.warning("%s", w)  # (a DBC loaded with strict=False: said once, at start)
     processor = FrameProcessor(
         start.estimator, mapping, output, fault_hold_s=config.can.fault_hold_s, channel=channel
     )
-    return Pipeline(processor, start, mapping, output, (*start.warnings, *warnings))
+    return Pipeline(processor, start, mapping, output)
 
 
 @dataclass(frozen=True)
