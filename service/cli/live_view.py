@@ -22,13 +22,13 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any, TextIO
 
+from service.core.classifier import FrictionClass
 from service.core.estimator import VehicleRecord
 from service.core.qualifier import Qualifier
 from service.io.events_jsonl import vehicle_event_dict
 from service.scoring import Score, score
 
-CLASS_NAMES = {0: "NOT_AVAILABLE", 1: "HIGH", 2: "REDUCED", 3: "LOW", 4: "ERROR"}
-QUALIFIER_NAMES = ("OK", "NO_DATA", "NOT_WITHIN_SPEC", "FAULTY")
+_CLASS_VALUES = frozenset(c.value for c in FrictionClass)
 TRUTH_WINDOW_S = 0.5
 """A brake's verdict is shown beside the true maneuver it starts in (or this long before)."""
 
@@ -88,8 +88,9 @@ class LiveView:
     def on_frame(self, frame: Any) -> None:
         """A published frame: a line when its class or qualifier differs from the last one."""
         d = self.output.decode(frame.data, decode_choices=False)
-        cls = CLASS_NAMES.get(int(d["FrictionClass"]), "?")
-        q = QUALIFIER_NAMES[int(d["FrictionQualifier"]) & 3]
+        raw_cls = int(d["FrictionClass"])
+        cls = FrictionClass(raw_cls).name if raw_cls in _CLASS_VALUES else "?"
+        q = Qualifier(int(d["FrictionQualifier"]) & 3).name
         key = (cls, q)
         if key == self.last:
             return
