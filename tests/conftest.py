@@ -7,12 +7,14 @@ import logging
 import os
 import signal
 from pathlib import Path
+from typing import Any
 
 import pytest
 from hypothesis import HealthCheck, settings
 
 from service.config import EstimatorConfig
 from service.core.ofd import OFDDesign, design_ofd
+from service.core.qualifier import Qualifier
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
@@ -78,3 +80,24 @@ def default_sigint() -> None:
     inherits SIGINT ignored, and a command started so rightly keeps ignoring it (the shell's
     convention for background jobs)."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def rf_counter(frame: Any) -> int:
+    """RoadFrictionCounter of a published frame (bits 8-11, dbc/roadfriction.dbc)."""
+    return int(frame.data[1] & 0x0F)
+
+
+def rf_qualifier(frame: Any) -> Qualifier:
+    """FrictionQualifier of a published frame (bits 12-13)."""
+    return Qualifier(frame.data[1] >> 4 & 3)
+
+
+def rf_class(frame: Any) -> int:
+    """FrictionClass raw value of a published frame (bits 14-16)."""
+    return int((frame.data[1] >> 6 | frame.data[2] << 2) & 7)
+
+
+def can_os_error(code: int) -> Any:
+    """The error python-can's socketcan bus raises for OS error ``code``."""
+    import can
+    return can.CanOperationError(os.strerror(code), code)

@@ -16,6 +16,7 @@ from pathlib import Path
 import can
 import cantools
 import pytest
+from real_rav4 import RAV4
 
 from service.can.checksums import crc8_j1850
 from service.can.decoder import InputDecoder
@@ -23,7 +24,6 @@ from service.can.mapping import InputMapping, build_input_mapping
 from service.io.config_file import load_config, parse_config
 
 REPO = Path(__file__).resolve().parents[1]
-RAV4 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "comma2k19-rav4"
 
 WHEELS_ID, VSPEED_ID, BRAKE_ID = 0xB0, 0xC0, 0xD0
 

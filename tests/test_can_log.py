@@ -16,6 +16,7 @@ from pathlib import Path
 import can
 import can.io.mf4
 import pytest
+from real_rav4 import RAV4
 
 from service.errors import EX_CANTCREAT, InputDataError, RoadFrictionError, UsageError
 from service.io.can_log import (
@@ -28,7 +29,6 @@ from service.io.can_log import (
     read_log,
 )
 
-RAV4 = Path(__file__).resolve().parents[1].parent / "shared/data/comma2k19-rav4"
 T0 = 1_700_000_000.0
 
 

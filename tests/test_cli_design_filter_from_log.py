@@ -11,10 +11,9 @@ from typing import Any
 
 import pytest
 import yaml
+from real_rav4 import RAV4
 
-from conftest import REPO, SHARED_DATA
-
-RAV4 = SHARED_DATA / "comma2k19-rav4"
+from conftest import REPO
 
 
 def cli(*args: str) -> subprocess.CompletedProcess[str]:

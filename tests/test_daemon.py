@@ -18,7 +18,7 @@ from pathlib import Path
 import can
 import pytest
 
-from conftest import REPO
+from conftest import REPO, can_os_error
 from service.daemon.bus import BusManager, BusState
 from service.daemon.journal import JournalFormatter
 from service.daemon.notify import Notifier
@@ -118,9 +118,6 @@ class ScriptedBus(can.BusABC):
         super().shutdown()
 
 
-def _os_error(code: int) -> can.CanOperationError:
-    return can.CanOperationError(os.strerror(code), code)
-
 
 def test_bus_manager_rides_through_down_gone_and_full_queues() -> None:
     clock = [0.0]
@@ -140,15 +137,15 @@ def test_bus_manager_rides_through_down_gone_and_full_queues() -> None:
     assert mgr.open() and mgr.state is BusState.OPEN
     msg = can.Message(arbitration_id=0xB0, data=bytes(8))
     # interface set down: the socket is kept, nothing raises, then it recovers
-    buses[0].script[:] = [_os_error(errno.ENETDOWN), msg]
+    buses[0].script[:] = [can_os_error(errno.ENETDOWN), msg]
     assert mgr.recv(0.01) is None and mgr.state is BusState.DOWN
     assert mgr.recv(0.01) is msg and mgr.state is BusState.OPEN
     assert mgr.stats.received == 1 and mgr.stats.errors == {"recv_ENETDOWN": 1}
     # transmit queue full: dropped and counted, not fatal
-    buses[0].send_errors[:] = [_os_error(errno.ENOBUFS)]
+    buses[0].send_errors[:] = [can_os_error(errno.ENOBUFS)]
     assert not mgr.send(msg) and mgr.stats.send_dropped == 1 and mgr.send(msg)
     # interface removed: the bus is closed and recreated with back-off
-    buses[0].script[:] = [_os_error(errno.ENODEV)]
+    buses[0].script[:] = [can_os_error(errno.ENODEV)]
     fail_opens[0] = 2
     assert mgr.recv(0.01) is None and mgr.state is BusState.GONE and buses[0].closed
     assert not mgr.send(msg) and mgr.stats.send_failed == 1

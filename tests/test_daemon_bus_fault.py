@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import errno
 import logging
-import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import can
 import pytest
 
-from conftest import daemon_config_file
+from conftest import can_os_error, daemon_config_file, rf_class, rf_qualifier
 from service.core.qualifier import Qualifier
 from service.daemon.bus import BusState
 from service.daemon.loop import SEND_FAULT_AFTER, Daemon
@@ -49,16 +48,7 @@ class FailingBus(can.BusABC):
         self.sent.append(msg)
 
 
-def _os_error(code: int) -> can.CanOperationError:
-    return can.CanOperationError(os.strerror(code), code)
 
-
-def _qualifier(frame: can.Message) -> Qualifier:
-    return Qualifier(frame.data[1] >> 4 & 3)  # FrictionQualifier
-
-
-def _class(frame: can.Message) -> int:
-    return (frame.data[1] >> 6 | frame.data[2] << 2) & 7  # FrictionClass: bits 14-16
 
 
 class Rig:
@@ -118,23 +108,23 @@ def test_interface_down_makes_the_frames_faulty_until_hold_after_it_is_up(
     rig: Rig, caplog: pytest.LogCaptureFixture
 ) -> None:
     rig.feed(3.0)
-    assert _qualifier(rig.rf(rig.now - 0.5)[-1]) is Qualifier.OK
+    assert rf_qualifier(rig.rf(rig.now - 0.5)[-1]) is Qualifier.OK
     caplog.set_level(logging.INFO)
-    rig.bus.failing = _os_error(errno.ENETDOWN)
+    rig.bus.failing = can_os_error(errno.ENETDOWN)
     t_down = rig.now
     rig.feed(2.0)  # frames still arrive (they are queued), sends fail
     assert rig.daemon.bus.state is BusState.DOWN
     offered = rig.rf(t_down)
     # the first frame was computed before the send failed; every later one knows
-    assert offered and all(_qualifier(f) is Qualifier.FAULTY and _class(f) == ERROR_CLASS
+    assert offered and all(rf_qualifier(f) is Qualifier.FAULTY and rf_class(f) == ERROR_CLASS
                            for f in offered[1:])
     rig.bus.failing = None
     t_up = rig.now
     rig.feed(3.0)
     sent = rig.rf(t_up, sent_only=True)
-    assert _qualifier(sent[0]) is Qualifier.FAULTY  # the receiver learns of the outage
-    faulty = [f for f in sent if _qualifier(f) is Qualifier.FAULTY]
-    ok = [f for f in sent if _qualifier(f) is Qualifier.OK]
+    assert rf_qualifier(sent[0]) is Qualifier.FAULTY  # the receiver learns of the outage
+    faulty = [f for f in sent if rf_qualifier(f) is Qualifier.FAULTY]
+    ok = [f for f in sent if rf_qualifier(f) is Qualifier.OK]
     assert faulty and ok and faulty[-1].timestamp < ok[0].timestamp
     assert HOLD_S - 0.15 <= faulty[-1].timestamp - sent[0].timestamp <= HOLD_S + 0.15
     assert "FAULTY for 1.0 s more" in caplog.text
@@ -147,14 +137,14 @@ def test_a_full_queue_makes_the_frames_that_get_out_faulty(
     t0 = rig.now
     # every other frame dropped: a few in a row never make a fault
     for _ in range(6):
-        rig.bus.failing = _os_error(errno.ENOBUFS)
+        rig.bus.failing = can_os_error(errno.ENOBUFS)
         rig.feed(0.1)
         rig.bus.failing = None
         rig.feed(0.1)
-    assert all(_qualifier(f) is Qualifier.OK for f in rig.rf(t0, sent_only=True))
+    assert all(rf_qualifier(f) is Qualifier.OK for f in rig.rf(t0, sent_only=True))
     assert not rig.daemon.pipeline.processor.external_fault
     # SEND_FAULT_AFTER in a row: the next frames out say FAULTY
-    rig.bus.failing = _os_error(errno.ENOBUFS)
+    rig.bus.failing = can_os_error(errno.ENOBUFS)
     rig.feed(0.1 * SEND_FAULT_AFTER + 0.05)
     assert rig.daemon.pipeline.processor.external_fault
     assert rig.daemon.bus.state is BusState.OPEN  # the interface itself is fine
@@ -163,14 +153,14 @@ def test_a_full_queue_makes_the_frames_that_get_out_faulty(
     t1 = rig.now
     rig.feed(2.5)
     sent = rig.rf(t1, sent_only=True)
-    assert _qualifier(sent[0]) is Qualifier.FAULTY
-    assert _qualifier(sent[-1]) is Qualifier.OK
+    assert rf_qualifier(sent[0]) is Qualifier.FAULTY
+    assert rf_qualifier(sent[-1]) is Qualifier.OK
     assert rig.daemon.bus.stats.send_dropped >= 6 + SEND_FAULT_AFTER
 
 
 def test_interface_gone_then_back_is_faulty_then_ok(rig: Rig) -> None:
     rig.feed(3.0)
-    rig.bus.failing = _os_error(errno.ENODEV)
+    rig.bus.failing = can_os_error(errno.ENODEV)
     rig.idle(0.5)
     assert rig.daemon.bus.state is BusState.GONE and len(rig.buses) == 1
     assert rig.daemon.pipeline.processor.external_fault
@@ -178,5 +168,5 @@ def test_interface_gone_then_back_is_faulty_then_ok(rig: Rig) -> None:
     t_back = rig.now
     rig.feed(3.0)
     sent = rig.rf(t_back, sent_only=True)
-    assert len(rig.buses) == 2 and _qualifier(sent[0]) is Qualifier.FAULTY
-    assert _qualifier(sent[-1]) is Qualifier.OK
+    assert len(rig.buses) == 2 and rf_qualifier(sent[0]) is Qualifier.FAULTY
+    assert rf_qualifier(sent[-1]) is Qualifier.OK

@@ -20,7 +20,7 @@ from pathlib import Path
 import can
 import pytest
 
-from conftest import REPO, daemon_config_file
+from conftest import REPO, daemon_config_file, rf_counter
 from service.can.encoder import FrameContent
 from service.config import Config
 from service.core.estimator import VehicleRecord
@@ -61,9 +61,6 @@ def _quiet_moment(records: list[VehicleRecord]) -> float:
     return first.t_end + 0.5 * (second.t_start - first.t_end)
 
 
-def _counter(frame: can.Message) -> int:
-    return frame.data[1] & 0x0F  # RoadFrictionCounter (dbc/roadfriction.dbc)
-
 
 def test_a_reload_between_brakes_publishes_what_no_reload_publishes(
     tmp_path: Path, drive: list[can.Message]
@@ -99,7 +96,7 @@ def test_a_reload_between_brakes_publishes_what_no_reload_publishes(
     assert [_key(f) for f in sent] == [_key(f) for f in expected]
     after = [f for f in sent if f.timestamp >= swap_at]
     assert len(after) > 50 and len(sent) - len(after) > 50
-    steps = {(_counter(b) - _counter(a)) % 15 for a, b in itertools.pairwise(sent)}
+    steps = {(rf_counter(b) - rf_counter(a)) % 15 for a, b in itertools.pairwise(sent)}
     assert steps == {1}  # no jump at the swap
     # the listeners added before the reload keep firing after it: the test's, and the daemon's
     # own (a calibrating brake after the swap marks the calibration to be saved)
@@ -141,5 +138,5 @@ def test_a_reload_with_a_new_cycle_time_starts_the_grid_at_the_last_frame(
     assert after and after[0] == pytest.approx(last + 0.05, abs=1e-9)
     gaps = [b - a for a, b in itertools.pairwise(after)]
     assert all(g == pytest.approx(0.05, abs=1e-6) for g in gaps)
-    steps = {(_counter(b) - _counter(a)) % 15 for a, b in itertools.pairwise(sent)}
+    steps = {(rf_counter(b) - rf_counter(a)) % 15 for a, b in itertools.pairwise(sent)}
     assert steps == {1}

@@ -12,6 +12,7 @@ from typing import Any
 
 import can
 import pytest
+from real_rav4 import RAV4
 
 from service.io.can_log import open_log_writer
 from service.io.config_file import load_config
@@ -23,7 +24,6 @@ from service.startup import build_pipeline
 
 REPO = Path(__file__).resolve().parents[1]
 PRODUCTION = REPO / "examples" / "production_car.yaml"
-RAV4 = REPO.parent / "shared" / "data" / "comma2k19-rav4"
 
 
 def cli(*args: str | Path, cwd: Path = REPO) -> subprocess.CompletedProcess[str]:

@@ -19,7 +19,7 @@ from service.core.normal_force import (
     QuasiStaticLoadTransfer,
     make_load_transfer,
 )
-from service.core.road_force import brake_shares, total_road_force
+from service.core.road_force import RoadForce, brake_shares
 from service.core.slip import wheel_slip
 
 VEH = VehicleConfig()
@@ -100,21 +100,21 @@ class TestWheelSlip:
 def test_total_road_force_by_hand() -> None:
     # Σ Fξ = m·a + c_d·v² + F_r = 2000·(−3) + 0.53·20² + 172
     #      = −6000 + 0.53·400 + 172 = −6000 + 212 + 172 = −5616 N
-    assert total_road_force(-3.0, 20.0, VEH) == pytest.approx(-5616.0, abs=1e-9)
+    assert RoadForce(VEH)(-3.0, 20.0) == pytest.approx(-5616.0, abs=1e-9)
 
 
 def test_total_road_force_coasting_is_drag_plus_rolling() -> None:
     # Zero road force means the car decelerates by drag and rolling resistance alone:
     # a = −(0.53·25² + 172)/2000 = −(331.25 + 172)/2000 = −0.251625 m/s²
-    assert total_road_force(-0.251625, 25.0, VEH) == pytest.approx(0.0, abs=1e-9)
+    assert RoadForce(VEH)(-0.251625, 25.0) == pytest.approx(0.0, abs=1e-9)
     # At standstill only rolling resistance and inertia: 2000·1 + 0 + 172 = 2172 N
-    assert total_road_force(1.0, 0.0, VEH) == pytest.approx(2172.0, abs=1e-9)
+    assert RoadForce(VEH)(1.0, 0.0) == pytest.approx(2172.0, abs=1e-9)
 
 
 def test_total_road_force_uses_vehicle_parameters() -> None:
     veh = VehicleConfig(mass_kg=1500.0, drag_coefficient_kg_per_m=0.4, rolling_resistance_n=100.0)
     # 1500·(−2) + 0.4·10² + 100 = −3000 + 40 + 100 = −2860 N
-    assert total_road_force(-2.0, 10.0, veh) == pytest.approx(-2860.0, abs=1e-9)
+    assert RoadForce(veh)(-2.0, 10.0) == pytest.approx(-2860.0, abs=1e-9)
 
 
 # ------------------------------------------------------------------------- brake shares

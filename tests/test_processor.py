@@ -13,7 +13,7 @@ import math
 import can
 import pytest
 
-from conftest import REPO
+from conftest import REPO, rf_counter, rf_qualifier
 from service.core.qualifier import Qualifier
 from service.io.config_file import load_config
 from service.processor import FrameProcessor
@@ -36,9 +36,6 @@ def drive() -> list[can.Message]:
     Simulator(build_program("thesis", 1, 5), 5, SimulationConfig()).run(frames.append)
     return frames
 
-
-def _qualifier(frame: can.Message) -> Qualifier:
-    return Qualifier(frame.data[1] >> 4 & 3)
 
 
 def _feed(proc: FrameProcessor, frames: list[can.Message], until: float) -> list[can.Message]:
@@ -81,9 +78,9 @@ def test_an_external_fault_is_faulty_while_on_and_held_after_it_ends(
     assert proc.qualifier(t0 + 4.0 + HOLD_S - 0.01) is Qualifier.FAULTY
     rest = [m for m in drive if t0 + 3.0 < m.timestamp <= t0 + 7.0]
     out = [f for m in rest for f in proc.process(m)]
-    faulty = [f.timestamp for f in out if _qualifier(f) is Qualifier.FAULTY]
+    faulty = [f.timestamp for f in out if rf_qualifier(f) is Qualifier.FAULTY]
     assert faulty and max(faulty) < t0 + 4.0 + HOLD_S
-    assert _qualifier(out[-1]) is Qualifier.OK
+    assert rf_qualifier(out[-1]) is Qualifier.OK
 
 
 def test_a_fault_ending_never_shortens_a_longer_hold() -> None:
@@ -111,7 +108,7 @@ def test_continue_from_hands_over_counter_grid_and_fault(drive: list[can.Message
     new.set_external_fault(False, t0 + 2.0)
     later = [f for m in drive if t0 + 2.0 < m.timestamp <= t0 + 4.0 for f in new.process(m)]
     frames = first + later
-    counters = [f.data[1] & 0x0F for f in frames]
+    counters = [rf_counter(f) for f in frames]
     assert {(b - a) % 15 for a, b in itertools.pairwise(counters)} == {1}
     gaps = [b.timestamp - a.timestamp for a, b in itertools.pairwise(frames)]
     assert all(abs(g - CYCLE_S) < 1e-5 for g in gaps)  # one grid across the hand-over

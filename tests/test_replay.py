@@ -15,15 +15,15 @@ from pathlib import Path
 import can
 import cantools
 import pytest
+from real_rav4 import RAV4
 
-from conftest import REPO, SHARED_DATA
+from conftest import REPO
 from service.can.checksums import e2e_crc8
 from service.cli import main
 from synthetic_can import frames_from_rows, read_rows, write_log
 
 DRIVE = REPO / "examples" / "two_surfaces.log"
 CONFIG = REPO / "config.yaml"
-RAV4 = SHARED_DATA / "comma2k19-rav4"
 PROJECT_DB = cantools.database.load_file(str(REPO / "dbc" / "roadfriction.dbc"))
 ROAD_FRICTION = PROJECT_DB.get_message_by_name("RoadFriction")
 

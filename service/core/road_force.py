@@ -25,11 +25,6 @@ class RoadForce:
         return self._mass * accel_mps2 + self._drag * velocity_mps * velocity_mps + self._rolling
 
 
-def total_road_force(accel_mps2: float, velocity_mps: float, vehicle: VehicleConfig) -> float:
-    """Σ Fξ, N (:class:`RoadForce`, eq. 5.2) for one sample."""
-    return RoadForce(vehicle)(accel_mps2, velocity_mps)
-
-
 def brake_shares(braking: BrakingConfig) -> tuple[float, float, float, float]:
     """Each wheel's share of the total braking force, in :data:`WHEELS` order (unbraked: 0).
 
