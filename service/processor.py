@@ -78,7 +78,6 @@ class FrameProcessor:
     ) -> None:
         self.estimator = estimator
         self.decoder = InputDecoder(mapping)
-        self._mapped = frozenset(mapping.messages)
         self.encoder = RoadFrictionEncoder(output)
         self.cycle_s = output.cycle_s
         self.channel = channel
@@ -160,9 +159,9 @@ class FrameProcessor:
             else _NONE
         )
         if msg.is_error_frame:
-            self.decoder.stats.error_frames += 1
-            if not _usable(t):  # when it happened is unknown: it neither starts nor ends FAULTY
-                self.decoder.stats.drop("bad_timestamp")
+            usable = _usable(t)
+            self.decoder.count_error_frame(usable)
+            if not usable:  # when it happened is unknown: it neither starts nor ends FAULTY
                 return out
             state = decode_error_frame(msg.arbitration_id, msg.data)
             if state.faulty:
@@ -170,11 +169,7 @@ class FrameProcessor:
             elif state.recovered:
                 self._fault_until = -math.inf
             return self._spontaneous(t, out)
-        if (msg.arbitration_id, msg.is_extended_id) not in self._mapped:
-            stats = self.decoder.stats  # most of a full bus: count and move on
-            stats.frames += 1
-            stats.ignored += 1
-            return out
+        # An unmapped frame only moves the clock: the decoder counts it and returns None.
         sample = self.decoder.on_frame(
             msg.arbitration_id, msg.is_extended_id, msg.data, t, msg.is_remote_frame
         )
@@ -245,10 +240,11 @@ class FrameProcessor:
         first: float | None = None
         last: float | None = None
         self.last_batch = (0, None, None)
-        mapped = self._mapped
+        decoder = self.decoder
+        mapped = decoder.mapped_ids
         process = self.process
-        stats = self.decoder.stats
         cycle2 = 2.0 * self.cycle_s
+        unmapped = 0  # counted by the decoder in one call, before the next frame it sees
         try:
             for msg in frames:
                 n += 1
@@ -263,14 +259,18 @@ class FrameProcessor:
                     and (msg.arbitration_id, msg.is_extended_id) not in mapped
                     and not msg.is_error_frame
                 ):
-                    stats.frames += 1
-                    stats.ignored += 1
+                    unmapped += 1
                     continue
+                if unmapped:
+                    decoder.count_unmapped(unmapped)
+                    unmapped = 0
                 out = process(msg)
                 if out and emit is not None:
                     for f in out:
                         emit(f)
         finally:
+            if unmapped:
+                decoder.count_unmapped(unmapped)
             self.last_batch = (n, first, last)
         return self.last_batch
 
@@ -281,14 +281,8 @@ class FrameProcessor:
 
     @property
     def mapped_ids(self) -> frozenset[tuple[int, bool]]:
-        """``(frame_id, is_extended)`` of every mapped input message."""
-        return self._mapped
-
-    def count_filtered(self, n: int) -> None:
-        """Count ``n`` frames an ID filter kept from :meth:`process` (as unmapped ones)."""
-        stats = self.decoder.stats
-        stats.frames += n
-        stats.ignored += n
+        """``(frame_id, is_extended)`` of every mapped input message (the mapping's)."""
+        return self.decoder.mapped_ids
 
     def set_external_fault(self, faulty: bool, now: float) -> None:
         """The adapter reports a fault outside the frames: the interface is down or gone, or

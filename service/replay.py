@@ -310,7 +310,7 @@ class Replayer:
                             res.first_t = first
                         if flt is not None and flt.skipped:
                             n += flt.skipped
-                            self.processor.count_filtered(flt.skipped)
+                            self.processor.decoder.count_unmapped(flt.skipped)
                             skipped_t = flt.last_t
                             if skipped_t is not None and (last is None or skipped_t > last):
                                 last = skipped_t

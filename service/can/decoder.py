@@ -48,7 +48,13 @@ class Sample(NamedTuple):
 
 @dataclass
 class DecodeStats:
-    """Counts of what the decoder saw. ``dropped`` counts frames, ``invalid_values`` values."""
+    """Counts of what the decoder saw. ``dropped`` counts frames, ``invalid_values`` values.
+
+    Written by :class:`InputDecoder` alone: a frame left out before it (by an ID filter, or by
+    the processor's clock-only path for unmapped frames) is counted through
+    :meth:`InputDecoder.count_unmapped`, an error frame through
+    :meth:`InputDecoder.count_error_frame`.
+    """
 
     frames: int = 0
     ignored: int = 0
@@ -101,6 +107,8 @@ class InputDecoder:
     def __init__(self, mapping: InputMapping) -> None:
         self.mapping = mapping
         self.stats = DecodeStats()
+        self.mapped_ids = mapping.mapped_ids
+        """``(frame_id, is_extended)`` of the frames this decoder reads (the mapping's)."""
         self._states = {key: _MessageState(spec) for key, spec in mapping.messages.items()}
         self._wheel_keys = set(mapping.wheel_messages)
         self._pending: set[tuple[int, bool]] = set(self._wheel_keys)
@@ -129,6 +137,21 @@ class InputDecoder:
         """Called with (timestamp, m/s) for every valid ``can.velocity`` value."""
 
     # -- per frame ---------------------------------------------------------------------------
+
+    def count_unmapped(self, n: int = 1) -> None:
+        """Count ``n`` frames of unmapped IDs that were left out before :meth:`on_frame` (as
+        it counts one it is given: seen, ignored)."""
+        stats = self.stats
+        stats.frames += n
+        stats.ignored += n
+
+    def count_error_frame(self, usable_timestamp: bool) -> None:
+        """Count one error frame; one without a usable timestamp is also a dropped frame
+        (``bad_timestamp``): when it happened is unknown."""
+        stats = self.stats
+        stats.error_frames += 1
+        if not usable_timestamp:
+            stats.drop("bad_timestamp")
 
     def on_frame(
         self,

@@ -125,6 +125,13 @@ class InputMapping:
     velocity_is_ground: bool = True
     """``can.velocity`` is an independent ground speed (not the ABS unit's wheel-based one)."""
 
+    @property
+    def mapped_ids(self) -> frozenset[tuple[int, bool]]:
+        """``(frame_id, is_extended)`` of every mapped message: the one definition of which
+        frames are inputs. The daemon's kernel filter (:meth:`can_filters`), replay's
+        :class:`service.io.can_log.IdFilter` and the decoder all take it from here."""
+        return frozenset(self.messages)
+
     def can_filters(self) -> list[dict[str, Any]]:
         """Kernel receive filters (python-can's ``can_filters`` format) for the mapped IDs."""
         return [
@@ -133,7 +140,7 @@ class InputMapping:
                 "can_mask": 0x1FFFFFFF if ext else 0x7FF,
                 "extended": ext,
             }
-            for fid, ext in sorted(self.messages)
+            for fid, ext in sorted(self.mapped_ids)
         ]
 
 

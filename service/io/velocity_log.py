@@ -122,7 +122,7 @@ def read_velocity_series(
             problems.append(problem)
 
     frames = 0
-    flt = IdFilter(mapping.messages)
+    flt = IdFilter(mapping.mapped_ids)
     for path in paths:
         for msg in read_log(path, on_problem, flt):
             frames += 1
@@ -154,6 +154,7 @@ def read_velocity_series(
             brk.append(braking(sample.t_s))
             src.append(index)
     frames += flt.skipped
+    decoder.count_unmapped(flt.skipped)
     return VelocitySeries(
         t=np.asarray(t, dtype=np.float64),
         v=np.asarray(v, dtype=np.float64),
