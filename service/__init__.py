@@ -9,14 +9,17 @@ never reads a clock or touches a file: time comes from frame and sample timestam
 - :mod:`service.processor`: frames in, ``RoadFriction`` frames out (the one path the daemon,
   ``replay`` and ``demo`` share); :mod:`service.startup` builds it from a configuration.
 - :mod:`service.can`: DBC loading, the role mapping, frame integrity, decoding and the encoder.
-- :mod:`service.io`: files (logs of every python-can format, configuration, calibration state,
-  tap cache, events, CSV series).
+- :mod:`service.io`: files (logs of every python-can format in :mod:`service.io.can_log`, one
+  module per format family; configuration, calibration state, tap cache, events, CSV series).
 - :mod:`service.daemon`: ``roadfriction run`` under systemd (bus, loop, sd_notify, journald).
 - :mod:`service.cli`: the command line, one module per command.
 - :mod:`service.replay`, :mod:`service.report`, :mod:`service.scoring`: offline replay, its
   report, and scoring against the simulator's truth; :mod:`service.sim`: the simulator.
+- :mod:`service.research`: the comparison differentiators of the thesis page and the
+  benchmarks (no product module imports it).
 - :mod:`service.config` (validated models), :mod:`service.errors` (typed exceptions with exit
-  codes).
+  codes), :mod:`service.spelling` (did-you-mean for names in configs and on the command line),
+  :mod:`service.data` (the shipped filter taps and DBC, package data).
 
 Sign conventions used throughout: longitudinal velocity is positive forward; braking force,
 braking slip and braking friction coefficient µ are negative.

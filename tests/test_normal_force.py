@@ -1,4 +1,4 @@
-"""Physics building blocks: slip (eq. 2.2), road force (eq. 5.2), brake shares, load transfer.
+"""Load transfer (service/core/normal_force.py): the quasi-static model and the pitch model.
 
 Expected values are worked out by hand from the thesis defaults (appendix A):
 m = 2000 kg, l_f = 1.36 m, l_r = 1.62 m (L = 2.98 m), h = 0.49 m, c_d = 0.53 kg/m,
@@ -13,14 +13,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from service.config import BrakingConfig, NormalForceConfig, VehicleConfig
+from service.config import NormalForceConfig, VehicleConfig
 from service.core.normal_force import (
     PitchLoadTransfer,
     QuasiStaticLoadTransfer,
     make_load_transfer,
 )
-from service.core.road_force import RoadForce, brake_shares
-from service.core.slip import wheel_slip
 
 VEH = VehicleConfig()
 STATIC = (5297.0, 5396.0, 4416.0, 4513.0)
@@ -44,95 +42,6 @@ def _quasi_static_expected(force_n: float) -> tuple[float, float, float, float]:
     shift = -force_n * H_OVER_L / 2
     return (STATIC[0] + shift, STATIC[1] + shift, STATIC[2] - shift, STATIC[3] - shift)
 
-
-# --------------------------------------------------------------------------- slip, eq. 2.2
-
-
-class TestWheelSlip:
-    def test_free_rolling_wheel_has_zero_slip(self) -> None:
-        assert wheel_slip(20.0, 20.0, 3.0) == 0.0
-
-    def test_braking_wheel(self) -> None:
-        # s = (rω − v) / max(rω, v) = (19 − 20) / 20 = −0.05
-        s = wheel_slip(19.0, 20.0, 3.0)
-        assert s is not None
-        assert s == pytest.approx(-0.05, abs=1e-15)
-
-    def test_locked_wheel_is_minus_one(self) -> None:
-        # (0 − 20) / 20 = −1
-        assert wheel_slip(0.0, 20.0, 3.0) == -1.0
-
-    def test_spinning_wheel_is_positive(self) -> None:
-        # (25 − 20) / max(25, 20) = 5/25 = +0.2: the denominator is the wheel speed
-        s = wheel_slip(25.0, 20.0, 3.0)
-        assert s is not None
-        assert s == pytest.approx(0.2, abs=1e-15)
-
-    def test_wheel_spinning_on_the_spot_is_plus_one(self) -> None:
-        # (5 − 0) / 5 = +1
-        assert wheel_slip(5.0, 0.0, 3.0) == 1.0
-
-    def test_slip_is_bounded_by_one(self) -> None:
-        for w, v in [(0.0, 30.0), (3.1, 30.0), (30.0, 3.1), (30.0, 0.0), (17.0, 17.5)]:
-            s = wheel_slip(w, v, 3.0)
-            assert s is not None
-            assert -1.0 <= s <= 1.0
-
-    def test_below_min_speed_is_none(self) -> None:
-        # max(rω, v) = 2.9 m/s < 3 m/s
-        assert wheel_slip(2.9, 2.5, 3.0) is None
-        assert wheel_slip(2.5, 2.9, 3.0) is None
-        assert wheel_slip(0.0, 0.0, 3.0) is None
-        # just above: defined, (2.9 − 3.1)/3.1
-        s = wheel_slip(2.9, 3.1, 3.0)
-        assert s is not None
-        assert s == pytest.approx(-0.2 / 3.1)
-
-    def test_negative_inputs_are_none(self) -> None:
-        assert wheel_slip(-1.0, 20.0, 3.0) is None
-        assert wheel_slip(20.0, -1.0, 3.0) is None
-        assert wheel_slip(-20.0, -20.0, 3.0) is None
-
-
-# ------------------------------------------------------------------- road force, eq. 5.2
-
-
-def test_total_road_force_by_hand() -> None:
-    # Σ Fξ = m·a + c_d·v² + F_r = 2000·(−3) + 0.53·20² + 172
-    #      = −6000 + 0.53·400 + 172 = −6000 + 212 + 172 = −5616 N
-    assert RoadForce(VEH)(-3.0, 20.0) == pytest.approx(-5616.0, abs=1e-9)
-
-
-def test_total_road_force_coasting_is_drag_plus_rolling() -> None:
-    # Zero road force means the car decelerates by drag and rolling resistance alone:
-    # a = −(0.53·25² + 172)/2000 = −(331.25 + 172)/2000 = −0.251625 m/s²
-    assert RoadForce(VEH)(-0.251625, 25.0) == pytest.approx(0.0, abs=1e-9)
-    # At standstill only rolling resistance and inertia: 2000·1 + 0 + 172 = 2172 N
-    assert RoadForce(VEH)(1.0, 0.0) == pytest.approx(2172.0, abs=1e-9)
-
-
-def test_total_road_force_uses_vehicle_parameters() -> None:
-    veh = VehicleConfig(mass_kg=1500.0, drag_coefficient_kg_per_m=0.4, rolling_resistance_n=100.0)
-    # 1500·(−2) + 0.4·10² + 100 = −3000 + 40 + 100 = −2860 N
-    assert RoadForce(veh)(-2.0, 10.0) == pytest.approx(-2860.0, abs=1e-9)
-
-
-# ------------------------------------------------------------------------- brake shares
-
-
-def test_brake_shares_default_front_left_only() -> None:
-    assert brake_shares(BrakingConfig()) == (1.0, 0.0, 0.0, 0.0)
-
-
-def test_brake_shares_follow_wheels_order() -> None:
-    cfg = BrakingConfig(
-        braked_wheels=["rr", "fl", "fr", "rl"],
-        brake_share={"rr": 0.15, "fl": 0.35, "fr": 0.35, "rl": 0.15},
-    )
-    assert brake_shares(cfg) == (0.35, 0.35, 0.15, 0.15)
-    cfg2 = BrakingConfig(braked_wheels=["rl", "fr"], brake_share={"rl": 0.4, "fr": 0.6})
-    assert brake_shares(cfg2) == (0.0, 0.6, 0.4, 0.0)
-    assert sum(brake_shares(cfg2)) == pytest.approx(1.0)
 
 
 # --------------------------------------------------------------- quasi-static transfer
@@ -282,9 +191,3 @@ def test_pitch_low_damping_overshoots() -> None:
     for _ in range(3000):  # 30 s
         loads = model.update(-8000.0, 0.01)
     assert loads[0] == pytest.approx(STATIC[0] + steady_gain, abs=5.0)
-
-
-@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
-def test_slip_of_non_finite_speed_is_none(bad: float) -> None:
-    assert wheel_slip(bad, 20.0, 3.0) is None
-    assert wheel_slip(20.0, bad, 3.0) is None
