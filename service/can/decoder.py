@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 from service.can.counters import CounterCheck, CounterStatus
 from service.can.mapping import InputMapping, MappedMessage, ScaledSignal
@@ -44,6 +44,10 @@ class Sample(NamedTuple):
     wheels_mps: tuple[float, float, float, float]
     velocity_mps: float | None
     velocity_t_s: float | None = None
+
+
+BRAKE_ON_PRESSURE_BAR: Final = 1.0
+"""Without a brake switch (or ABS flag), a mapped brake pressure above this means braking."""
 
 
 @dataclass
@@ -310,7 +314,7 @@ class InputDecoder:
         if self.brake_pressed is None and self.abs_active is None:
             if self.brake_pressure_bar is None:
                 return None
-            return self.brake_pressure_bar > 1.0
+            return self.brake_pressure_bar > BRAKE_ON_PRESSURE_BAR
         return bool(self.brake_pressed) or bool(self.abs_active)
 
     def _read(self, lay: SignalLayout, big: int, little: int) -> float | None:

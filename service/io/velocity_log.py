@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from service.can.decoder import DecodeStats, InputDecoder
+from service.can.decoder import BRAKE_ON_PRESSURE_BAR, DecodeStats, InputDecoder
 from service.can.mapping import build_input_mapping
 from service.config import WHEELS, Config
 from service.core.noise import BoolArray, FloatArray, IntArray
@@ -27,8 +27,6 @@ from service.io.can_log import IdFilter, LogProblem, read_log
 
 MAX_PROBLEMS_KEPT = 1000
 """Skipped pieces of the logs kept with their reason; the rest are counted."""
-BRAKE_PRESSURE_BAR = 1.0
-"""Without a brake switch, a mapped brake pressure above this means braking."""
 
 
 @dataclass(frozen=True)
@@ -94,16 +92,11 @@ def read_velocity_series(
         parts = [lay.name for lay in (brake_spec.brake_switch, brake_spec.abs_active)
                  if lay is not None]
         if brake_spec.brake_switch is None and brake_spec.brake_pressure is not None:
-            parts.append(f"{brake_spec.brake_pressure.name} > {BRAKE_PRESSURE_BAR:g} bar")
+            parts.append(f"{brake_spec.brake_pressure.name} > {BRAKE_ON_PRESSURE_BAR:g} bar")
         brake_signal = f"{brake_spec.name}: " + ", ".join(parts) if parts else None
 
     def braking(now: float) -> bool:
-        if decoder.abs_active_at(now) or decoder.brake_pressed:
-            return True
-        if brake_spec is not None and brake_spec.brake_switch is None:
-            p = decoder.brake_pressure_bar
-            return p is not None and p > BRAKE_PRESSURE_BAR
-        return False
+        return bool(decoder.braking_at(now))  # the observer's rule: one definition
 
     t: list[float] = []
     v: list[float] = []
