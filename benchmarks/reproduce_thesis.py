@@ -224,7 +224,7 @@ def run_pipeline(drive: Drive, config: Config, config_path: Path, *, record: boo
         pipeline = build_pipeline(config, REPO / config_path, use_state=False,
                                   tap_cache_dir=Path(cache))
     estimator = pipeline.processor.estimator
-    lag = getattr(getattr(estimator, "_ofd", None), "lag_samples", None)
+    lag = estimator.lag_samples
     replayer, wall = _feed(pipeline.processor, drive.frames, record)
     return _collect(replayer, wall, lag)
 

@@ -324,3 +324,15 @@ def test_an_implausibly_steep_fit_is_never_trusted() -> None:
     points = [(-0.01 * i, -0.0001 * i / 30.0 - 0.001) for i in range(1, 31)]
     fit = fit_slip_line(points, 10, 0.1)
     assert fit.k is not None and fit.k > MAX_PLAUSIBLE_K and not fit.trusted
+
+
+def test_lag_samples_is_the_differentiators_group_delay() -> None:
+    """What the reproduction page reports as the alignment: the FIR's true group delay
+    (−½·Σ i²·wᵢ, about 17 samples for the default design), not its nominal ½ sample."""
+    from service.core.fir import fir_lag
+
+    cfg = EstimatorConfig()
+    taps = taps_for(cfg)
+    est = FrictionEstimator(cfg, taps)
+    assert est.lag_samples == pytest.approx(fir_lag(taps), abs=1e-12)
+    assert 10.0 < est.lag_samples < 25.0

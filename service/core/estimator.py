@@ -361,6 +361,12 @@ class FrictionEstimator:
         """Called with every finished vehicle maneuver, the fused estimate (``.add`` one)."""
         return self._on_vehicle
 
+    @property
+    def lag_samples(self) -> float:
+        """The differentiator's delay, samples: road force, slip and load are all taken at
+        n − this (the instant its acceleration estimate refers to)."""
+        return self._differentiator.lag_samples
+
     # -- per-sample path ---------------------------------------------------------------------
 
     def _restart(self, reason: str) -> None:
