@@ -101,7 +101,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"--seeds {args.seeds} --out docs/results` (seeds not used for tuning: the traction "
         "tier's defaults were set on seed 1). The production car (front-wheel drive, no "
         "independent speed sensor: the ground-speed observer) on dry and soapy blocks, every "
-        "brake followed by an acceleration back to speed on the same road; configuration "
+        "brake preceded by an acceleration back to speed on its road (the one after a block's "
+        "last brake is on the next block); configuration "
         f"`{CONFIG}` (`estimator.traction.enabled: true`).",
         "",
         "| seed | accelerations (µ ≥ 0.1) | with a traction verdict | dry called REDUCED | "

@@ -18,8 +18,9 @@
   sensor (``VehicleSpeed`` carries the ABS unit's mean wheel speed, which slips with the
   wheels), a longitudinal accelerometer with offset, noise, grade and pitch in it, a GNSS speed
   at 10 Hz, 100 ms late, accelerator pedal and drive torque, front-wheel drive, a hilly road.
-- ``traction``: the production car on dry and soapy blocks, every brake followed by an
-  acceleration back to speed on the same road; light brakes on soapy road, so that the
+- ``traction``: the production car on dry and soapy blocks, every brake preceded by an
+  acceleration back to speed on its road (so the acceleration after a block's last brake is
+  on the next block: the car drives onto it); light brakes on soapy road, so that the
   accelerations carry the evidence there (verdicts while driving, ``estimator.traction``).
 """
 
@@ -169,10 +170,12 @@ def production(n: int | None, rng: np.random.Generator) -> Program:
 
 def traction(n: int | None, rng: np.random.Generator) -> Program:
     """The production car (front-wheel drive, no speed sensor) driving blocks of dry and soapy
-    road: every brake is followed by an acceleration back to speed on the same road (traction
-    µ 0.12-0.30). On dry road a third of the brakes are hard (0.65-0.85: they prove it HIGH and
-    calibrate the references), the rest light; on soapy road every brake is light (0.15-0.35),
-    so that the accelerations carry most of the evidence there."""
+    road: every brake is preceded by an acceleration back to speed on its road (traction
+    µ 0.12-0.30), so the acceleration after a block's last brake is already on the next block
+    (the car drives onto it; the truth file gives each acceleration's road). On dry road a
+    third of the brakes are hard (0.65-0.85: they prove it HIGH and calibrate the
+    references), the rest light; on soapy road every brake is light (0.15-0.35), so that the
+    accelerations carry most of the evidence there."""
     count = 80 if n is None else n
     shares, tyres = _production_car(rng)
     maneuvers: list[BrakeManeuver] = []
