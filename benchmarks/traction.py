@@ -4,9 +4,9 @@
                                             [--out docs/results]
 
 Each seed's drive is simulated (``roadfriction simulate --scenario traction``: the production car,
-front-wheel drive, no speed sensor, dry and soapy blocks, every brake preceded by an acceleration
-back to speed on its road), replayed through the daemon's frame path with ``examples/production_car.yaml``
-(observer and traction tier on), and scored: the accelerations with
+front-wheel drive, no speed sensor, dry and soapy blocks, every brake preceded by an
+acceleration back to speed on its road), replayed through the daemon's frame path with
+``examples/production_car.yaml`` (observer and traction tier on), and scored: the accelerations with
 :func:`service.scoring.score_traction`, the brakes with :func:`service.scoring.score`.
 Writes ``OUT/traction.md``. Deterministic outside its timing line.
 """
