@@ -27,6 +27,7 @@ import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from operator import itemgetter
 from typing import Any, NamedTuple
 
 from service.config import WHEELS, EstimatorConfig, Wheel
@@ -182,8 +183,54 @@ class WheelChannel:
     index: int
     share: float
     tracker: ManeuverTracker
-    delay: deque[float]
     last_result: ManeuverResult | None = None
+
+
+def _tuple_reader(idx: tuple[int, ...]) -> Callable[[Sequence[float]], tuple[float, ...]]:
+    """``w ↦ (w[i] for i in idx)`` as a tuple, in C where there are two or more."""
+    if len(idx) >= 2:
+        return itemgetter(*idx)
+    if idx:
+        i = idx[0]
+        return lambda w: (w[i],)
+    return lambda w: ()
+
+
+Lerp = Callable[[Sequence[float], Sequence[float], float], tuple[float, ...]]
+
+
+def _lerp_any(p: Sequence[float], w: Sequence[float], f: float) -> tuple[float, ...]:
+    """``p + f·(w − p)`` elementwise."""
+    return tuple([a + f * (b - a) for a, b in zip(p, w, strict=True)])
+
+
+def _lerp1(p: Sequence[float], w: Sequence[float], f: float) -> tuple[float, ...]:
+    return (p[0] + f * (w[0] - p[0]),)
+
+
+def _lerp2(p: Sequence[float], w: Sequence[float], f: float) -> tuple[float, ...]:
+    p0, p1 = p
+    w0, w1 = w
+    return (p0 + f * (w0 - p0), p1 + f * (w1 - p1))
+
+
+def _lerp4(p: Sequence[float], w: Sequence[float], f: float) -> tuple[float, ...]:
+    p0, p1, p2, p3 = p
+    w0, w1, w2, w3 = w
+    return (p0 + f * (w0 - p0), p1 + f * (w1 - p1), p2 + f * (w2 - p2), p3 + f * (w3 - p3))
+
+
+def _lerp6(p: Sequence[float], w: Sequence[float], f: float) -> tuple[float, ...]:
+    p0, p1, p2, p3, p4, p5 = p
+    w0, w1, w2, w3, w4, w5 = w
+    return (p0 + f * (w0 - p0), p1 + f * (w1 - p1), p2 + f * (w2 - p2), p3 + f * (w3 - p3),
+            p4 + f * (w4 - p4), p5 + f * (w5 - p5))
+
+
+_LERPS: dict[int, Lerp] = {1: _lerp1, 2: _lerp2, 4: _lerp4, 6: _lerp6}
+"""The sample interpolation written out for one, two and four wheels, and four plus the two
+driven ones (traction): a comprehension over a zip costs about four times as much per sample
+in CPython 3.11. The same operations in the same order, so the same bits as :func:`_lerp_any`."""
 
 
 class FrictionEstimator:
@@ -254,7 +301,6 @@ class FrictionEstimator:
                     index=idx,
                     share=shares[idx],
                     tracker=ManeuverTracker(wheel, config.maneuver, config.rls),
-                    delay=deque(maxlen=self._delay + 1),
                 )
             )
         self.traction: TractionEstimator | None = None
@@ -269,10 +315,18 @@ class FrictionEstimator:
         # Per sample: the wheels read (braked ones in channel order, then the driven ones for
         # traction), the braked wheels' delay lines and their loads' indices.
         self._sample_idx = tuple(ch.index for ch in self.channels) + self._traction_idx
-        self._delays = tuple(ch.delay for ch in self.channels)
+        # The sample's wheels in that order, as one tuple (C, no comprehension per sample).
+        read = self._sample_idx
+        self._read_wheels = _tuple_reader(read)
+        # Linear interpolation of those wheels between two samples, p + f·(w − p) per wheel,
+        # written out for the usual numbers of them (:data:`_LERPS`).
+        self._interp = _LERPS.get(len(read), _lerp_any)
+        # One delay line of the grid samples' wheel tuples (braked wheels first) for all
+        # wheels, instead of one per wheel: lane k reads position k of its two entries.
+        self._w_delay: deque[Sequence[float]] = deque(maxlen=self._delay + 1)
         self._load_idx = tuple(ch.index for ch in self.channels)
-        self._lanes = tuple((ch, ch.delay, ch.share, ch.index, ch.tracker)
-                            for ch in self.channels)
+        self._lanes = tuple((ch, k, ch.share, ch.index, ch.tracker,
+                             ch.tracker.start_threshold) for k, ch in enumerate(self.channels))
         self._high_at: float | None = None
         """End of the latest braking verdict that found the road HIGH (``None`` once a
         REDUCED/LOW verdict followed): accelerations soon after it calibrate traction."""
@@ -329,7 +383,7 @@ class FrictionEstimator:
         self._bound_cache: tuple[int, float, float, float] | None = None
         self._t_prev: float | None = None
         self._v_prev: float | None = None
-        self._w_prev: list[float] = []
+        self._w_prev: Sequence[float] = ()
         self._age_prev = 0.0
         # Largest credible change of velocity per sample: 1.5 g of acceleration plus six
         # standard deviations of the configured sample noise.
@@ -381,8 +435,8 @@ class FrictionEstimator:
         self._v_delay.clear()
         self._v_prev = None
         self._grid_t0 = None
+        self._w_delay.clear()
         for ch in self.channels:
-            ch.delay.clear()
             ch.tracker.abort()
         if self.traction is not None:
             self.traction.reset()
@@ -481,13 +535,14 @@ class FrictionEstimator:
                 if age >= 0.0:
                     # A speed older than max_gap_s is still fresh by its message's timeout:
                     # advance it by at most max_gap_s rather than not at all (a step).
-                    v_age = min(age, self._max_gap) - self._wheel_lag
+                    max_gap = self._max_gap  # min(age, max_gap), without the call
+                    v_age = (max_gap if max_gap < age else age) - self._wheel_lag
         if not (v >= 0.0 and v < MAX_SPEED_MPS):  # rejects NaN as well
             self._reject(t_s, "bad_velocity")
             return None
         self._sigma_rel = velocity_sigma_mps / v if v > self._min_speed else math.inf
         self._observed = velocity_sigma_mps > 0.0
-        braked = [wheel_speeds_mps[i] for i in self._sample_idx]
+        braked = self._read_wheels(wheel_speeds_mps)
         for w in braked:
             if not (w >= 0.0 and w < MAX_SPEED_MPS):
                 self._reject(t_s, "bad_wheel_speed")
@@ -513,6 +568,7 @@ class FrictionEstimator:
             w_prev = self._w_prev
             age_prev = self._age_prev
             last = t_s + self._grid_eps
+            interp = self._interp
             while True:
                 tg = grid_t0 + (self._grid_n + 1) * period
                 if tg > last:
@@ -523,7 +579,7 @@ class FrictionEstimator:
                 ev = self._step(
                     tg,
                     v_prev + frac * (v - v_prev),
-                    [p + frac * (w - p) for p, w in zip(w_prev, braked, strict=True)],
+                    interp(w_prev, braked, frac),
                     age_prev + frac * (v_age - age_prev),
                 )
                 if ev:
@@ -547,7 +603,7 @@ class FrictionEstimator:
         return None
 
     def _step(
-        self, t_s: float, v: float, braked: list[float], v_age: float = 0.0
+        self, t_s: float, v: float, braked: Sequence[float], v_age: float = 0.0
     ) -> list[VehicleEstimate] | None:
         """One uniform-grid sample: differentiate, form (µ, s) per braked wheel, track.
 
@@ -560,8 +616,8 @@ class FrictionEstimator:
         # a speed sent at half the wheel rate.
         v += self._a_last * v_age
         self._v_delay.append(v)
-        for delay, w in zip(self._delays, braked, strict=False):  # braked wheels first
-            delay.append(w)
+        w_delay = self._w_delay
+        w_delay.append(braked)  # braked wheels first
         traction = self.traction
         if traction is not None:
             traction.push(braked[self._n_braked:])
@@ -580,7 +636,8 @@ class FrictionEstimator:
         if v_smooth is not None:
             vd = v_smooth
         else:
-            vd = frac * self._v_delay[0] + (1.0 - frac) * self._v_delay[1]
+            v_delay = self._v_delay
+            vd = frac * v_delay[0] + (1.0 - frac) * v_delay[1]
         accel = dv * self._inv_period
         self._a_last = accel
         force = self._road_force(accel, vd)  # eq. 5.2
@@ -592,17 +649,29 @@ class FrictionEstimator:
         t_point = t_s - self._lag_s
         events: list[VehicleEstimate] | None = None
         trace = self.trace
-        slips: list[float | None] = []
-        mus: list[float] = []
-        wheels: list[float] = []
+        if trace is not None:  # the trace's lists, only when one is recorded
+            slips: list[float | None] = []
+            mus: list[float] = []
+            wheels: list[float] = []
         rest = 1.0 - frac
         min_speed = self._min_speed
+        # wheel_slip (eq. 2.2) written out below, its check of v hoisted out of the loop.
+        v_ok = 0.0 <= vd < math.inf
         any_active = False
         stable = True
-        for ch, delay, share, index, tracker in self._lanes:
-            wd = frac * delay[0] + rest * delay[1]
-            slip = wheel_slip(wd, vd, min_speed)
+        w_old, w_new = w_delay[0], w_delay[1]
+        for ch, k, share, index, tracker, start_mu in self._lanes:
             mu = share * force / loads[index]
+            if trace is None and not tracker.active and mu > start_mu:
+                # Idle and no brake starts: the tracker would return at once (update) or
+                # have nothing to end (end), so neither slip nor the call is needed.
+                continue
+            wd = frac * w_old[k] + rest * w_new[k]
+            if v_ok and 0.0 <= wd < math.inf:
+                den = wd if wd > vd else vd
+                slip = None if den < min_speed else (wd - vd) / den
+            else:
+                slip = None
             if trace is not None:
                 slips.append(slip)
                 mus.append(mu)

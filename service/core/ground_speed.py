@@ -196,7 +196,9 @@ class GroundSpeedObserver:
         dt = t - t0
         if not dt > 0.0:
             return
-        a_m = self._accel(t0)
+        a_m = self._a_m  # self._accel(t0), written out
+        if a_m is not None and not -1e-9 <= t0 - self._a_t <= self._max_age:
+            a_m = None
         pvv, pvb, pbb = self._pvv, self._pvb, self._pbb
         pvr, pbr, prr = self._pvr, self._pbr, self._prr
         if a_m is None:
@@ -210,7 +212,8 @@ class GroundSpeedObserver:
         else:
             c = self._scale
             a = (a_m - self._b - 0.5 * self._r * dt) * c
-            self._v = max(0.0, self._v + a * dt)
+            v = self._v + a * dt  # max(0.0, v), without the call (the same comparison)
+            self._v = v if v > 0.0 else 0.0
             self._b += self._r * dt
             # F = [[1, −c·dt, −c·dt²/2], [0, 1, dt], [0, 0, 1]]; P ← F·P·Fᵀ + Q
             cdt = c * dt
@@ -267,7 +270,9 @@ class GroundSpeedObserver:
         if t_s != self._t:  # a wheel sample has run the prediction to its instant already
             self._predict(t_s)
         # The state is the speed of t − latency (the accelerometer's lag): delay z to it.
-        a_m = self._accel(t_s)
+        a_m = self._a_m  # self._accel(t_s), written out
+        if a_m is not None and not -1e-9 <= t_s - self._a_t <= self._max_age:
+            a_m = None
         lead = 0.0 if a_m is None else (a_m - self._b) * self._scale * self._latency
         innovation = speed_mps - lead - self._v
         s = self._pvv + r
@@ -284,7 +289,8 @@ class GroundSpeedObserver:
         kb = pvb / s
         kr = pvr / s
         v_before = self._v
-        self._v = max(0.0, self._v + kv * innovation)
+        v = v_before + kv * innovation  # max(0.0, v), without the call
+        self._v = v if v > 0.0 else 0.0
         self.last_correction = self._v - v_before
         self._b += kb * innovation
         self._r += kr * innovation
@@ -306,18 +312,25 @@ class GroundSpeedObserver:
         before a first measurement or on a time base older than the state."""
         if not self._started or self._t is None or t_s < self._t - 1e-9:
             return None
-        dt = max(0.0, t_s - self._t)
-        a_m = self._accel(self._t)
+        t0 = self._t
+        dt = t_s - t0  # max(0.0, dt), without the call
+        if not dt > 0.0:
+            dt = 0.0
+        a_m = self._a_m  # self._accel(t0), written out
+        if a_m is not None and not -1e-9 <= t0 - self._a_t <= self._max_age:
+            a_m = None
         if a_m is None:
             a = math.nan
             v = self._v
             pvv = self._pvv + self._q_unknown * dt * dt
         else:
             a = (a_m - self._b - 0.5 * self._r * dt) * self._scale
-            v = max(0.0, self._v + a * (dt + self._latency))
+            v = self._v + a * (dt + self._latency)  # max(0.0, v), without the call
+            if not v > 0.0:
+                v = 0.0
             pvv = self._pvv + self._q_accel * dt
         # The filter's variance and the pitch model's error are independent.
-        sigma = math.sqrt(max(pvv, 0.0) + self._sys * self._sys)
+        sigma = math.sqrt((0.0 if pvv < 0.0 else pvv) + self._sys * self._sys)  # max(pvv, 0.0)
         return GroundSpeedEstimate(t_s, v, sigma, self._b, a, trusted)
 
     @property
@@ -442,6 +455,8 @@ class GroundSpeedSource:
 
     def __init__(self, observer: ObserverSettings, settings: SourceSettings) -> None:
         self.observer = GroundSpeedObserver(observer)
+        # An accelerometer value goes straight to the observer (no call in between).
+        self.on_accel = self.observer.on_accel  # type: ignore[method-assign]
         self.settings = settings
         self._braked = frozenset(settings.braked)
         self._driven = frozenset(settings.driven)
@@ -541,10 +556,22 @@ class GroundSpeedSource:
         not mapped or stale, then inferred from the acceleration)."""
         s = self.settings
         obs = self.observer
-        if obs._started:
-            obs.advance(t_s)
+        if obs._started:  # obs.advance(t_s), written out (a dt ≤ 0 predicts nothing)
+            t0 = obs._t
+            if t0 is not None and t_s < t0:
+                obs.reset()
+            elif t0 is None or t_s > t0:
+                obs._predict(t_s)
         started = obs._started  # the advance restarts the observer on a time base going back
-        accel = obs.acceleration() if started else math.nan
+        if started:  # obs.acceleration(), written out (a started observer has a time)
+            a_m = obs._a_m
+            t_obs = obs._t
+            if a_m is None or t_obs is None or not -1e-9 <= t_obs - obs._a_t <= obs._max_age:
+                accel = math.nan
+            else:
+                accel = (a_m - obs._b) * obs._scale
+        else:
+            accel = math.nan
         if braking is None:
             braking = accel == accel and accel < -s.brake_decel_mps2
         if driving is None:
@@ -556,14 +583,16 @@ class GroundSpeedSource:
         finite = (w[0] == w[0]) + 2 * (w[1] == w[1]) + 4 * (w[2] == w[2]) + 8 * (w[3] == w[3])
         trusted = self._trust_table[4 * finite + 2 * braked_now + bool(driving)]
         used = False
-        b = obs.bias_mps2
+        b = obs._b
         if trusted is not None:
             z = self._axle_mean(w, trusted)
             if z is not None:
                 # Before a first measurement the acceleration is not taken as known above, but
                 # the offset-free accelerometer still advances the wheels' mean.
                 a = accel if started else obs.acceleration()
-                used = obs.measure(t_s, self._advanced(z, s.wheel_lag_s, a), trusted.noise_mps)
+                # self._advanced(z, s.wheel_lag_s, a), written out
+                used = obs.measure(t_s, z if a != a else z + a * s.wheel_lag_s,
+                                   trusted.noise_mps)
         self._measured(t_s, used, b)
         est = obs.estimate(t_s, used)
         self.last = est
@@ -584,13 +613,14 @@ class GroundSpeedSource:
         """Mean speed of the trusted wheels; ``None`` when the front and rear axles disagree."""
         front, rear = trusted.front, trusted.rear
         if front and rear:
-            vf = sum([wheels[i] for i in front]) / len(front)
-            vr = sum([wheels[i] for i in rear]) / len(rear)
+            get = wheels.__getitem__  # sum over map: the same additions, in the same order
+            vf = sum(map(get, front)) / len(front)
+            vr = sum(map(get, rear)) / len(rear)
             rel, absolute = AXLE_AGREEMENT
-            if abs(vf - vr) > rel * max(vf, vr) + absolute:
+            if abs(vf - vr) > rel * (vr if vr > vf else vf) + absolute:  # max(vf, vr)
                 return None
         idx = trusted.wheels
-        return sum([wheels[i] for i in idx]) / len(idx)
+        return sum(map(wheels.__getitem__, idx)) / len(idx)
 
 
 class _Trusted(NamedTuple):

@@ -69,10 +69,10 @@ class ManeuverTracker:
     """Segments one wheel's (t, µ, s) stream into braking maneuvers."""
 
     __slots__ = (
-        "_active", "_cut_reached", "_demand", "_end_hold", "_end_mu", "_history", "_k_cut",
+        "_cut_reached", "_demand", "_end_hold", "_end_mu", "_history", "_k_cut",
         "_k_light", "_last_t", "_light_cut", "_max_duration", "_max_rate", "_max_slip", "_mcfg",
         "_mu1", "_mu2", "_mu_cut", "_n", "_points", "_released_since", "_rls", "_start_mu",
-        "_t_start", "_times", "_unstable", "wheel",
+        "_t_start", "_times", "active", "unstable", "wheel",
     )
 
     def __init__(self, wheel: Wheel, maneuver: ManeuverConfig, rls: RLSConfig) -> None:
@@ -93,13 +93,16 @@ class ManeuverTracker:
         self._rls = RLSSlipSlope(
             rls.forgetting_factor, rls.initial_covariance, rls.min_points, rls.min_mu_span
         )
-        self._active = False
+        self.active = False
+        """A maneuver is in progress (read-only outside: set by :meth:`update`/:meth:`end`)."""
+        self.unstable = False
+        """The maneuver in progress has become unstable (read-only outside)."""
         self._clear()
 
     def _clear(self) -> None:
-        self._active = False
+        self.active = False
         self._cut_reached = False
-        self._unstable = False
+        self.unstable = False
         self._demand = 0.0
         self._k_cut: SlopeEstimate | None = None
         self._k_light: SlopeEstimate | None = None
@@ -118,14 +121,9 @@ class ManeuverTracker:
         self._released_since: float | None = None
 
     @property
-    def active(self) -> bool:
-        """A maneuver is in progress."""
-        return self._active
-
-    @property
-    def unstable(self) -> bool:
-        """The maneuver in progress has become unstable."""
-        return self._unstable
+    def start_threshold(self) -> float:
+        """A point with µ at or below this (negative) starts a maneuver (−``start_mu``)."""
+        return self._start_mu
 
     @property
     def demand(self) -> float:
@@ -144,12 +142,12 @@ class ManeuverTracker:
         """The brake system reports ABS modulating: the wheel is at its friction limit, so the
         maneuver in progress is unstable from here on (nothing more is fitted, its demand no
         longer grows, and it cannot calibrate k*)."""
-        if self._active:
-            self._unstable = True
+        if self.active:
+            self.unstable = True
 
     def end(self, reason: EndReason) -> ManeuverResult | None:
         """End the maneuver in progress, if any, and return it."""
-        if not self._active:
+        if not self.active:
             return None
         result = ManeuverResult(
             wheel=self.wheel,
@@ -159,7 +157,7 @@ class ManeuverTracker:
             k_cut=self._k_cut,
             cut_points=tuple(self._points) if self._cut_reached else (),
             k_light=self._k_light,
-            unstable=self._unstable,
+            unstable=self.unstable,
             n_points=self._n,
             end_reason=reason,
             fit_times=tuple(self._times),
@@ -174,11 +172,11 @@ class ManeuverTracker:
 
         Returns the finished maneuver when this point ends one, else ``None``.
         """
-        if not self._active:
+        if not self.active:
             if mu > self._start_mu:
                 return None
             self._clear()
-            self._active = True
+            self.active = True
             self._t_start = t_s
             self._last_t = t_s
             self._rls.reset()
@@ -192,20 +190,26 @@ class ManeuverTracker:
             self._released_since = None
 
         history = self._history
-        if not self._unstable:
+        if not self.unstable:
             if slip < self._max_slip:
-                self._unstable = True
+                self.unstable = True
             elif len(history) == RATE_WINDOW:
                 t_old, s_old = history[0]
                 if (s_old - slip) > self._max_rate * (t_s - t_old):
-                    self._unstable = True
+                    self.unstable = True
         history.append((t_s, slip))
         self._last_t = t_s
         self._n += 1
-        if not self._unstable:
+        if not self.unstable:
             demand = -mu
-            held = min(demand, self._mu1, self._mu2)
-            self._mu2 = self._mu1
+            # min(demand, mu1, mu2) written out (the same comparisons, in min's order)
+            mu1 = self._mu1
+            held = demand
+            if mu1 < held:
+                held = mu1
+            if self._mu2 < held:
+                held = self._mu2
+            self._mu2 = mu1
             self._mu1 = demand
             if held > self._demand:
                 self._demand = held

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from math import isfinite
 
 MIN_THETA1 = 1e-6
 """|θ1| below this (k above 10⁶) is no physical tyre: k is reported as unavailable."""
@@ -98,7 +99,7 @@ class RLSSlipSlope:
 
     def update(self, mu: float, slip: float) -> None:
         """Add one (µ, s) point. Non-finite points are ignored."""
-        if not (math.isfinite(mu) and math.isfinite(slip)):
+        if not (isfinite(mu) and isfinite(slip)):
             return
         p11, p12, p22 = self._p11, self._p12, self._p22
         lam = self._lam

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 from service.config import WHEELS, EstimatorConfig, ManeuverConfig, Wheel
@@ -97,7 +98,7 @@ class TractionEstimator:
         self._mu1 = self._mu2 = 0.0
         self._sigma = 0.0
 
-    def push(self, speeds: list[float]) -> None:
+    def push(self, speeds: Sequence[float]) -> None:
         """The driven wheels' speeds of one grid sample (into the delay lines)."""
         for dl, w in zip(self.delays, speeds, strict=True):
             dl.append(w)
