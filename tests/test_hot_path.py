@@ -1,4 +1,5 @@
-"""The per-sample fast paths give exactly what the plain rules give.
+"""The per-sample fast paths give exactly what the plain rules give (the observer's trust
+table here; the estimator's skipped idle trackers and written-out slip at the end).
 
 The ground-speed source decides which wheels to trust from a table built once from the rule
 (:meth:`GroundSpeedSource._trusted_wheels`); here the rule as first written (list comprehensions
@@ -16,7 +17,9 @@ import numpy as np
 import pytest
 from benchmark_module import load_benchmark
 
+from conftest import taps_for
 from service.config import BrakingConfig, EstimatorConfig, VehicleConfig, VelocityConfig
+from service.core.estimator import FrictionEstimator, SampleTrace
 from service.core.ground_speed import (
     AXLE_AGREEMENT,
     BRAKE_RELEASE_HOLD_S,
@@ -24,6 +27,8 @@ from service.core.ground_speed import (
     GroundSpeedSource,
     make_ground_speed_source,
 )
+from service.core.slip import wheel_slip
+from synthetic import crescendo
 
 
 class ReferenceSource(GroundSpeedSource):
@@ -170,3 +175,47 @@ def test_fir_copies_keep_filtering(how: str) -> None:
     fir.reset()
     outs = [(twin.push(float(x)), fir.push(float(x))) for x in rng.normal(size=6)]
     assert all(a == b for a, b in outs) and outs[-1][0] is not None
+
+
+def _drive(cfg: EstimatorConfig, seed: int) -> list[tuple[float, tuple[float, ...], float]]:
+    """Four brakes (crescendos of different depths), with noise; the ground speed from the
+    rear wheels, their mean every other brake."""
+    out = []
+    t0 = 0.0
+    for i, demand in enumerate((0.3, 0.5, 0.7, 0.2)):
+        samples = list(crescendo(cfg, k=28.0 + 3 * i, peak_demand=demand, t_coast=2.0,
+                                 noise_mps=0.01, t0=t0, seed=seed + i))
+        out += [(t, w, 0.5 * (w[2] + w[3]) if i % 2 else w[2]) for t, w in samples]
+        t0 = samples[-1][0] + cfg.sampling.period_s
+    return out
+
+
+@pytest.mark.parametrize("braked", [["fl"], ["fl", "fr"], ["fl", "fr", "rl", "rr"]])
+def test_idle_trackers_skipped_without_a_trace_change_nothing(braked: list[str]) -> None:
+    """Without a trace the estimator neither forms the slip of an idle wheel nor calls its
+    tracker while no brake starts; with a trace it does both (the reference path). Every
+    maneuver and vehicle record must be the same, and each traced slip must be eq. 2.2
+    (``wheel_slip``) of the traced wheel speed and ground speed, bit for bit."""
+    shares = {w: 1.0 / len(braked) for w in braked}
+    cfg = EstimatorConfig(braking=BrakingConfig(braked_wheels=braked, brake_share=shares),
+                          velocity=VelocityConfig(reference_wheels=[]))
+    runs = []
+    traces: list[SampleTrace] = []
+    for traced in (False, True):
+        est = FrictionEstimator(cfg, taps_for(cfg))
+        records: list[object] = []
+        est.on_maneuver.add(records.append)
+        est.on_vehicle.add(records.append)
+        if traced:
+            est.trace = traces.append
+        for t, w, v in _drive(cfg, 7):
+            est.update(t, w, v, False, t, 0.0)
+        runs.append(repr(records))
+    assert runs[0] == runs[1]
+    assert runs[0].count("VehicleRecord") == 4
+    checked = 0
+    for tr in traces:
+        for slip, wheel in zip(tr.slip, tr.wheel_mps, strict=True):
+            assert slip == wheel_slip(wheel, tr.velocity_mps, cfg.slip.min_speed_mps)
+            checked += 1
+    assert checked == len(traces) * len(braked) > 1000
