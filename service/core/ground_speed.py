@@ -196,9 +196,7 @@ class GroundSpeedObserver:
         dt = t - t0
         if not dt > 0.0:
             return
-        a_m = self._a_m  # self._accel(t0), written out
-        if a_m is not None and not -1e-9 <= t0 - self._a_t <= self._max_age:
-            a_m = None
+        a_m = self._accel(t0)
         pvv, pvb, pbb = self._pvv, self._pvb, self._pbb
         pvr, pbr, prr = self._pvr, self._pbr, self._prr
         if a_m is None:
@@ -270,9 +268,7 @@ class GroundSpeedObserver:
         if t_s != self._t:  # a wheel sample has run the prediction to its instant already
             self._predict(t_s)
         # The state is the speed of t − latency (the accelerometer's lag): delay z to it.
-        a_m = self._a_m  # self._accel(t_s), written out
-        if a_m is not None and not -1e-9 <= t_s - self._a_t <= self._max_age:
-            a_m = None
+        a_m = self._accel(t_s)
         lead = 0.0 if a_m is None else (a_m - self._b) * self._scale * self._latency
         innovation = speed_mps - lead - self._v
         s = self._pvv + r
@@ -316,9 +312,7 @@ class GroundSpeedObserver:
         dt = t_s - t0  # max(0.0, dt), without the call
         if not dt > 0.0:
             dt = 0.0
-        a_m = self._a_m  # self._accel(t0), written out
-        if a_m is not None and not -1e-9 <= t0 - self._a_t <= self._max_age:
-            a_m = None
+        a_m = self._accel(t0)
         if a_m is None:
             a = math.nan
             v = self._v
@@ -556,22 +550,10 @@ class GroundSpeedSource:
         not mapped or stale, then inferred from the acceleration)."""
         s = self.settings
         obs = self.observer
-        if obs._started:  # obs.advance(t_s), written out (a dt ≤ 0 predicts nothing)
-            t0 = obs._t
-            if t0 is not None and t_s < t0:
-                obs.reset()
-            elif t0 is None or t_s > t0:
-                obs._predict(t_s)
+        if obs._started:
+            obs.advance(t_s)
         started = obs._started  # the advance restarts the observer on a time base going back
-        if started:  # obs.acceleration(), written out (a started observer has a time)
-            a_m = obs._a_m
-            t_obs = obs._t
-            if a_m is None or t_obs is None or not -1e-9 <= t_obs - obs._a_t <= obs._max_age:
-                accel = math.nan
-            else:
-                accel = (a_m - obs._b) * obs._scale
-        else:
-            accel = math.nan
+        accel = obs.acceleration() if started else math.nan
         if braking is None:
             braking = accel == accel and accel < -s.brake_decel_mps2
         if driving is None:
@@ -583,16 +565,14 @@ class GroundSpeedSource:
         finite = (w[0] == w[0]) + 2 * (w[1] == w[1]) + 4 * (w[2] == w[2]) + 8 * (w[3] == w[3])
         trusted = self._trust_table[4 * finite + 2 * braked_now + bool(driving)]
         used = False
-        b = obs._b
+        b = obs.bias_mps2
         if trusted is not None:
             z = self._axle_mean(w, trusted)
             if z is not None:
                 # Before a first measurement the acceleration is not taken as known above, but
                 # the offset-free accelerometer still advances the wheels' mean.
                 a = accel if started else obs.acceleration()
-                # self._advanced(z, s.wheel_lag_s, a), written out
-                used = obs.measure(t_s, z if a != a else z + a * s.wheel_lag_s,
-                                   trusted.noise_mps)
+                used = obs.measure(t_s, self._advanced(z, s.wheel_lag_s, a), trusted.noise_mps)
         self._measured(t_s, used, b)
         est = obs.estimate(t_s, used)
         self.last = est
