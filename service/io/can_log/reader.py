@@ -20,14 +20,13 @@ from service.io.can_log.problems import LogFormatError, ProblemHandler, warn
 from service.io.can_log.source import (
     BUFFER_BYTES,
     Counted,
-    InputFileError,
     gunzipped,
-    open_input,
     split_suffix,
     unknown_format,
 )
 from service.io.can_log.text import TextLogSession
 from service.io.can_log.trc import TrcSession
+from service.io.input_file import InputFileError, open_input
 
 READ_SUFFIXES: Final[tuple[str, ...]] = (".log", ".asc", ".blf", ".trc", ".csv", ".mf4")
 """Suffixes :func:`read_log` reads (python-can's readers minus ``.db``); all but ``.mf4`` also

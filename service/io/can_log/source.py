@@ -7,8 +7,6 @@ import io
 from pathlib import PurePath
 from typing import Any, BinaryIO, Final, cast
 
-from service.io.input_file import InputFileError, open_input
-
 BUFFER_BYTES: Final = 1 << 16
 
 
@@ -82,7 +80,3 @@ def gunzipped(counted: Counted, raw: BinaryIO) -> BinaryIO:
     ``raw``)."""
     gzip_file = gzip.GzipFile(fileobj=cast("BinaryIO", counted), mode="rb")
     return cast("BinaryIO", io.BufferedReader(_GzipRaw(gzip_file, raw), BUFFER_BYTES))
-
-
-__all__ = ["BUFFER_BYTES", "Counted", "InputFileError", "gunzipped", "open_input",
-           "split_suffix", "unknown_format"]
