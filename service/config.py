@@ -312,7 +312,7 @@ class TractionConfig(_Model):
     work"). The driven wheels carry the whole force F = m·a + drag + rolling resistance (eq.
     5.2), shared equally (an open differential); µ and slip are positive. Demands reach only
     0.1-0.3, so the tier has its own µcut and its own reference, calibrated from accelerations
-    made shortly after a braking verdict found the road HIGH. A traction verdict says REDUCED
+    whose k the braking reference shows to be a dry road's. A traction verdict says REDUCED
     (or, with ``high_ratio``, HIGH) and fuses with the braking verdicts into the one
     published class (``basis`` "traction_ratio")."""
 
@@ -340,9 +340,24 @@ class TractionConfig(_Model):
     high_ratio: Annotated[float, Field(gt=0, lt=2, allow_inf_nan=False)] | None = None
     """Above this an acceleration says HIGH; ``null`` (default): it never promises HIGH (an
     acceleration proves no high µmax, and its fit spans a narrow µ range)."""
-    calibration_window_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 120.0
-    """An acceleration calibrates the traction reference only within this long after a
-    braking verdict found the road HIGH (and before any REDUCED verdict since)."""
+    calibration_band: tuple[PositiveFloat, PositiveFloat] = (0.95, 1.6)
+    """An acceleration calibrates the traction reference only if its k lies within this band,
+    as multiples of the braking reference k* of the driven wheels (the factory k* until
+    brakes have calibrated it). The braking reference is proven by hard brakes; a tyre's
+    slope at the traction tier's µcut is at least its slope at the braking µcut on a dry road
+    (the secant effect lowers the slope as µ rises), and a lubricated road's is lower (softer
+    at low slip): so the band keeps the accelerations on soapy road, which a window after a
+    HIGH brake let in whenever the car drove onto the next block, and the wild fits out.
+    Chosen on the development seeds 1-5 of the traction program."""
+    calibration_window_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] | None = (
+        None)
+    """Also require that the acceleration ends within this long after a braking verdict found
+    the road HIGH (and before any REDUCED verdict since); ``null`` (default): the band alone
+    decides."""
+    scatter_floor: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.10
+    """The traction reference's smallest relative scatter. One acceleration's k scatters
+    about 10-15 % (a narrow µ span, the observer's speed), against 3 % for a hard brake's:
+    with the braking floor two high fits in a row read as a stiffer tyre and restarted it."""
     k_star_factory: Annotated[float, Field(gt=1, lt=1000, allow_inf_nan=False)] | None = None
     """The traction reference before calibration; ``null``: ``classifier.k_star_factory``."""
 
@@ -354,6 +369,9 @@ class TractionConfig(_Model):
             raise ValueError("mu_cut must exceed start_mu")
         if self.high_ratio is not None and self.high_ratio <= self.reduced_ratio:
             raise ValueError("high_ratio must be above reduced_ratio")
+        low, high = self.calibration_band
+        if not low < high:
+            raise ValueError("calibration_band must be (low, high) with low < high")
         return self
 
 

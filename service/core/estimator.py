@@ -48,7 +48,7 @@ from service.core.normal_force import make_load_transfer
 from service.core.reference import TierReference, WheelFactors
 from service.core.regression import fit_slip_line
 from service.core.road_force import RoadForce, brake_shares
-from service.core.slip import wheel_slip
+from service.core.slip import slip_against
 from service.core.smoothing import local_poly_taps
 from service.core.traction import TractionEstimator
 
@@ -309,7 +309,9 @@ class FrictionEstimator:
         driven = DRIVEN_WHEELS[config.vehicle.drive]
         refs = {WHEELS.index(w) for w in config.velocity.reference_wheels}
         if config.traction.enabled and not refs & set(driven):  # a driven wheel is no reference
-            self.traction = TractionEstimator(config, driven, self._delay)
+            self.traction = TractionEstimator(
+                config, driven, self._delay, lag,
+                differentiator.taps if isinstance(differentiator, StreamingFIR) else None)
         self._traction_idx = driven if self.traction is not None else ()
         self._n_braked = len(self.channels)
         # Per sample: the wheels read (braked ones in channel order, then the driven ones for
@@ -770,10 +772,8 @@ class FrictionEstimator:
                 slips = []
                 for (_, s), t in zip(result.fit_points, result.fit_times, strict=True):
                     v = speeds.get(t)
-                    corrected = None
-                    if v is not None:
-                        w = (1.0 + s) * v if s <= 0.0 else v / (1.0 - s)  # eq. 2.2 inverted
-                        corrected = wheel_slip(w, v - bridge.error_at(t), min_speed)
+                    corrected = (None if v is None
+                                 else slip_against(s, v, v - bridge.error_at(t), min_speed))
                     slips.append(s if corrected is None else corrected)
                 result = refit(result, slips, cfg.rls)
                 estimate = classify_maneuver(result, k_ref, cfg.classifier)
@@ -881,6 +881,10 @@ class FrictionEstimator:
                         [(self._maneuver_count, k_light * light.ratio)])
             elif changed:
                 self.light_reference.restart_from([])
+            if changed and self.traction is not None:
+                # A new tyre: its traction slope is unknown; the band around the new braking
+                # reference decides again which accelerations calibrate.
+                self.traction.reference.restart_from([])
         # The first maneuvers teach each wheel its factor even when the wheels disagree (the
         # axles' difference is what the factors are for); later a disagreement is reported.
         taught = [self.factors.counts[r.wheel] for r in stable
@@ -911,12 +915,19 @@ class FrictionEstimator:
 
     def _finish_traction(self, now: float) -> VehicleEstimate:
         """An acceleration ended: its verdict joins the braking ones (the latest fresh one is
-        published), and it calibrates the traction reference soon after a HIGH brake."""
+        published), and it calibrates the traction reference when the braking reference shows
+        its k to be a dry road's (``traction.calibration_band``)."""
         traction = self.traction
         assert traction is not None
-        window = self.config.traction.calibration_window_s
-        allowed = self._high_at is not None and 0.0 <= now - self._high_at <= window
-        out = traction.finish(allowed)
+        tcfg = self.config.traction
+        window = tcfg.calibration_window_s
+        allowed = window is None or (self._high_at is not None
+                                     and 0.0 <= now - self._high_at <= window)
+        k_brake = self.reference.k_star_at(self._maneuver_count) * sum(
+            self.factors.factor(w) for w in traction.wheels) / len(traction.wheels)
+        low, high = tcfg.calibration_band
+        out = traction.finish(allowed, self.speed_bridge if self._observed else None,
+                              (low * k_brake, high * k_brake))
         est = out.estimate
         if est.friction_class is not FrictionClass.NOT_AVAILABLE or not est.plausible:
             self._last_vehicle = est

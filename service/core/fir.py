@@ -95,6 +95,11 @@ class StreamingFIR:
         return self._lag
 
     @property
+    def taps(self) -> tuple[float, ...]:
+        """The taps w, ``w[0]`` multiplying the newest sample."""
+        return tuple(float(x) for x in self._taps_rev[::-1])
+
+    @property
     def ready(self) -> bool:
         """True once m samples have arrived since the last reset."""
         return self._count >= self._len

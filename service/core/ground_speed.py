@@ -398,6 +398,13 @@ class SpeedBridge:
             return self.error_mps
         return self.error_mps * (t_s - self.t_from) / (self.t_to - self.t_from)
 
+    def running_error_at(self, t_s: float) -> float:
+        """The error of the speed as the observer gave it at ``t_s`` (not smoothed), m/s:
+        :meth:`error_at` through the stretch, 0 from ``t_to`` on, where the first trusted
+        measurement corrects it (a step: the filter trusts the free wheels far more than its
+        prediction). What a differentiator fed the running speed saw."""
+        return 0.0 if t_s >= self.t_to else self.error_at(t_s)
+
 
 DRIVEN_WHEELS: dict[str, tuple[int, ...]] = {"front": (0, 1), "rear": (2, 3), "all": (0, 1, 2, 3)}
 """Wheel indices (fl, fr, rl, rr order) driven by each drive layout."""

@@ -227,15 +227,17 @@ class ManeuverTracker:
         return None
 
 
-def refit(result: ManeuverResult, slips: list[float], rls: RLSConfig) -> ManeuverResult:
+def refit(result: ManeuverResult, slips: list[float], rls: RLSConfig,
+          mus: list[float] | None = None) -> ManeuverResult:
     """``result`` with its fits redone on corrected slips (one per point of ``fit_points``,
-    same order): the same RLS over the same µ, read at the same points (the light tier's and
-    µcut's), so that only the slips differ."""
+    same order) and, if given, corrected µ: the same RLS, read at the same points (the light
+    tier's and µcut's), so that only the corrected values differ."""
     fit = RLSSlipSlope(rls.forgetting_factor, rls.initial_covariance, rls.min_points,
                        rls.min_mu_span)
     k_light: SlopeEstimate | None = None
     points = []
-    for i, ((mu, _), slip) in enumerate(zip(result.fit_points, slips, strict=True), 1):
+    old_mus = [mu for mu, _ in result.fit_points] if mus is None else mus
+    for i, (mu, slip) in enumerate(zip(old_mus, slips, strict=True), 1):
         fit.update(mu, slip)
         points.append((mu, slip))
         if i == result.light_points:

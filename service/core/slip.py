@@ -22,3 +22,13 @@ def wheel_slip(wheel_speed_mps: float, velocity_mps: float, min_speed_mps: float
     if denominator < min_speed_mps:
         return None
     return (wheel_speed_mps - velocity_mps) / denominator
+
+
+def slip_against(slip: float, velocity_mps: float, new_velocity_mps: float,
+                 min_speed_mps: float) -> float | None:
+    """A slip formed against ``velocity_mps`` formed again against ``new_velocity_mps``: the
+    wheel speed recovered from eq. 2.2 (rω = (1 + s)·v braking, v/(1 − s) driving), then
+    :func:`wheel_slip` of it. How a bridge's speed correction reaches the points of a fit."""
+    wheel = (1.0 + slip) * velocity_mps if slip <= 0.0 else velocity_mps / (1.0 - slip)
+    return wheel_slip(wheel, new_velocity_mps, min_speed_mps)
+

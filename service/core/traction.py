@@ -10,14 +10,30 @@ the same segmentation and RLS (:class:`service.core.maneuver.ManeuverTracker`, f
 that an acceleration looks like a brake to it) and read at the traction tier's own µcut
 (``estimator.traction.mu_cut``, 0.2 by default: everyday accelerations reach 0.1-0.3).
 
-The tier has its own reference k*_traction (a :class:`service.core.reference.TierReference`),
-calibrated from accelerations made within ``calibration_window_s`` after a braking verdict
-found the road HIGH (an acceleration proves no high µmax by itself: demands are far below
-µcal). Until three have calibrated it, accelerations give no verdict. Each driven wheel's
+The tier has its own reference k*_traction (a :class:`service.core.reference.TierReference`,
+its scatter floor ``scatter_floor``). An acceleration proves no high µmax by itself (demands
+are far below µcal), so the braking reference, which hard brakes prove, decides which
+accelerations calibrate it: those whose k lies within ``calibration_band`` times the braking
+k* of the driven wheels. On a dry road a tyre's slope at the traction µcut is at least its
+slope at the braking µcut (the secant effect); on a lubricated road it is lower, so soapy
+accelerations fall below the band, and wild fits above it. (A window after a HIGH brake,
+``calibration_window_s``, is optional: on its own it let the accelerations after a block's
+last hard brake calibrate, which the car made on the next road.) A REDUCED acceleration
+never calibrates. Until three have calibrated it, accelerations give no verdict. Each driven wheel's
 ratio k/k*_traction is fused as the braking tiers are (:mod:`service.core.fusion`); a fused
 ratio at or below ``reduced_ratio`` says REDUCED (``basis`` "traction_ratio"), above
 ``high_ratio`` (off by default) HIGH, otherwise no verdict. The ground speed's uncertainty
 gates the verdict as for a brake.
+
+An acceleration begins as the brake before it ends, while the undriven wheels are not yet
+trusted again: the observer's speed still carries the error it gathered through the brake,
+and it is corrected at the first trusted measurement — a step that the differentiator reads as
+an acceleration. Both would tilt the fit (a speed error e makes the slip err by about −e/v,
+as large as the whole slip at µ 0.1, and the step makes µ jump). When the observer's bridge of
+that brake spans the acceleration's start, the points are formed again when it ends, as a
+brake's are (:class:`service.core.ground_speed.SpeedBridge`): each slip against v − e(t), e
+the observer's running error, and each µ without the force m·D[e]/T the differentiator D made
+of it.
 """
 
 from __future__ import annotations
@@ -30,9 +46,10 @@ from dataclasses import dataclass, replace
 from service.config import WHEELS, EstimatorConfig, ManeuverConfig, Wheel
 from service.core.classifier import Basis, FrictionClass
 from service.core.fusion import VehicleEstimate, fuse, plausibility_check, wheel_ratios
-from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker
+from service.core.ground_speed import SpeedBridge
+from service.core.maneuver import EndReason, ManeuverResult, ManeuverTracker, refit
 from service.core.reference import TierReference
-from service.core.slip import wheel_slip
+from service.core.slip import slip_against, wheel_slip
 
 MIN_CALIBRATION = 3
 """Calibrating accelerations before the traction tier gives verdicts."""
@@ -57,9 +74,13 @@ class TractionEstimator:
         config: the estimator configuration (``traction`` and the shared sections).
         driven: indices (fl, fr, rl, rr = 0..3) of the driven wheels.
         delay: length of the estimator's delay line (its differentiator lag, whole samples + 1).
+        lag_samples: the differentiator's lag, samples (the points' instant is n − lag).
+        taps: the differentiator's FIR taps (``w[0]`` the newest sample), to remove what it made
+            of a bridged speed error from µ; ``None`` (another differentiator): slips only.
     """
 
-    def __init__(self, config: EstimatorConfig, driven: tuple[int, ...], delay: int) -> None:
+    def __init__(self, config: EstimatorConfig, driven: tuple[int, ...], delay: int,
+                 lag_samples: float = 0.0, taps: tuple[float, ...] | None = None) -> None:
         t = config.traction
         self.config = config
         self.mu_cut = t.mu_cut
@@ -77,7 +98,7 @@ class TractionEstimator:
         cal = config.calibration
         self.reference = TierReference(
             cal.buffer_maneuvers, t.k_star_factory or config.classifier.k_star_factory,
-            cal.scatter_floor, cal.change_threshold, cal.change_drift, cal.memory_maneuvers,
+            t.scatter_floor, cal.change_threshold, cal.change_drift, cal.memory_maneuvers,
         )
         self._min_speed = config.slip.min_speed_mps
         self._max_sigma_ratio = config.ground_speed.max_uncertainty_ratio
@@ -87,6 +108,15 @@ class TractionEstimator:
         self._demand = 0.0
         self._mu1 = self._mu2 = 0.0
         self._sigma = 0.0
+        self._rls = rls
+        self._period = config.sampling.period_s
+        self._lag_s = lag_samples * self._period
+        self._taps = taps
+        self._mass = config.vehicle.mass_kg
+        self._points: dict[float, tuple[float, float]] = {}
+        """Ground speed, m/s, and road force, N, at each point instant of the acceleration."""
+        self.bridged = 0
+        """Accelerations whose points a brake's bridge formed again."""
 
     def reset(self) -> None:
         """The estimator restarted: drop what is in progress."""
@@ -94,6 +124,7 @@ class TractionEstimator:
             tr.abort()
             dl.clear()
         self._records.clear()
+        self._points.clear()
         self._demand = 0.0
         self._mu1 = self._mu2 = 0.0
         self._sigma = 0.0
@@ -122,6 +153,7 @@ class TractionEstimator:
             if result is not None:
                 self._records.append(result)
         if self.active:
+            self._points[t_s] = (v, force_n)
             total = 0.0
             for idx in self.indices:
                 total += loads[idx]
@@ -133,12 +165,71 @@ class TractionEstimator:
             if held > self._demand and not any(tr.unstable for tr in self.trackers):
                 self._demand = held
             return False
-        return bool(self._records)
+        if self._records:
+            return True
+        if self._points:  # it ended with no fit: nothing to form again
+            self._points.clear()
+        return False
 
-    def finish(self, calibration_allowed: bool) -> TractionOutcome:
-        """The acceleration that just ended: fuse, classify, then let it calibrate."""
+    def _spans_start(self, bridge: SpeedBridge) -> bool:
+        """The bridge's stretch, or the differentiator's window after it, holds the start."""
+        first = min(r.t_start for r in self._records)
+        window = (len(self._taps) if self._taps is not None else 0) * self._period
+        return bridge.t_from <= first <= bridge.t_to + window + self._lag_s
+
+    def _force_error(self, bridge: SpeedBridge, t_s: float) -> float:
+        """m·D[e]/T: the road force, N, the differentiator made of the observer's running
+        speed error for the point at ``t_s`` (its newest sample then was t_s + lag)."""
+        taps = self._taps
+        if taps is None:
+            return 0.0
+        period = self._period
+        newest = t_s + self._lag_s
+        dv = 0.0
+        for i, w in enumerate(taps):
+            dv += w * bridge.running_error_at(newest - i * period)
+        return self._mass * dv / period
+
+    def _apply_bridge(self, bridge: SpeedBridge) -> None:
+        """Form the acceleration's points again with the speed the bridge corrects, and redo
+        the fits (the points are mirrored: (−µ, −s))."""
+        points = self._points
+        min_speed = self._min_speed
+        records = []
+        for r in self._records:
+            if r.fit_points:
+                mus: list[float] = []
+                slips: list[float] = []
+                for (m_mu, m_s), t in zip(r.fit_points, r.fit_times, strict=True):
+                    mu, s = -m_mu, -m_s
+                    pt = points.get(t)
+                    if pt is not None:
+                        v, force = pt
+                        corrected = slip_against(s, v, v - bridge.running_error_at(t),
+                                                 min_speed)
+                        if corrected is not None:
+                            s = corrected
+                        if force > 0.0:
+                            mu *= (force - self._force_error(bridge, t)) / force
+                    mus.append(-mu)
+                    slips.append(-s)
+                r = refit(r, slips, self._rls, mus)
+            records.append(r)
+        self._records = records
+        self.bridged += 1
+
+    def finish(self, calibration_allowed: bool, bridge: SpeedBridge | None = None,
+               k_band: tuple[float, float] = (0.0, math.inf)) -> TractionOutcome:
+        """The acceleration that just ended: fuse, classify, then let it calibrate.
+
+        ``bridge``: the observer's latest bridge; when it spans the acceleration's start, the
+        points are formed again with the speed it corrects first (module docstring).
+        ``k_band``: (lowest, highest) k, µ per unit slip, that may calibrate."""
         cfg = self.config
         t = cfg.traction
+        if bridge is not None and self._records and self._spans_start(bridge):
+            self._apply_bridge(bridge)
+        self._points.clear()
         by_wheel: dict[Wheel, ManeuverResult] = {}
         for r in self._records:
             old = by_wheel.get(r.wheel)
@@ -193,7 +284,8 @@ class TractionEstimator:
             est = replace(est, withheld="traction reference not calibrated yet")
         admitted = (calibration_allowed and problem is None and fused is not None and speed_ok
                     and cls is not FrictionClass.REDUCED and cls is not FrictionClass.LOW
-                    and not est.unstable_wheels)
+                    and not est.unstable_wheels
+                    and (fused is None or k_band[0] <= k_star * fused.ratio <= k_band[1]))
         before = self.reference.k_star
         if admitted and fused is not None:
             self.reference.add(k_star * fused.ratio, self.count, False)
