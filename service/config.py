@@ -535,6 +535,18 @@ class DriveSignalsConfig(_Model):
     drive_torque: CanName | None = None
 
 
+class PositionSignalsConfig(_Model):
+    """A GNSS position in one message of the vehicle's DBC: latitude and longitude in degrees
+    (north and east positive, WGS-84; the DBC's factor and offset give degrees), and
+    optionally the receiver's fix quality (0: no fix; a position is used only with a fix
+    above 0). Each maneuver event carries the position at its middle."""
+
+    message: CanName
+    latitude: CanName
+    longitude: CanName
+    fix: CanName | None = None
+
+
 class BrakeSignalsConfig(_Model):
     """Optional brake signals of one message. ABS activity makes the output qualifier
     NOT_WITHIN_SPEC (the method assumes ordinary, unmodulated braking)."""
@@ -626,6 +638,8 @@ class CanConfig(_Model):
     """A GNSS speed over ground (its ``kind`` is ignored: always independent)."""
     brake: BrakeSignalsConfig | None = None
     drive: DriveSignalsConfig | None = None
+    position: PositionSignalsConfig | None = None
+    """A GNSS position for the events (fleet maps); not used by the estimator."""
     messages: dict[CanName, MessageConfig] = {}
     output: OutputConfig = OutputConfig()
     fault_hold_s: Annotated[float, Field(ge=0.01, le=60, allow_inf_nan=False)] = 1.0
@@ -664,7 +678,8 @@ class CanConfig(_Model):
             roles.append(("can.acceleration.signal", self.acceleration.message,
                           self.acceleration.signal))
         for group, cfg, names in (("brake", self.brake, ("switch", "pressure", "abs_active")),
-                                  ("drive", self.drive, ("accel_pedal", "drive_torque"))):
+                                  ("drive", self.drive, ("accel_pedal", "drive_torque")),
+                                  ("position", self.position, ("latitude", "longitude", "fix"))):
             if cfg is not None:
                 roles += [(f"can.{group}.{n}", cfg.message, getattr(cfg, n)) for n in names
                           if getattr(cfg, n) is not None]

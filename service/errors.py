@@ -9,6 +9,7 @@ from __future__ import annotations
 EX_USAGE = 2
 EX_DATAERR = 65
 EX_NOINPUT = 66
+EX_UNAVAILABLE = 69
 EX_SOFTWARE = 70
 EX_CANTCREAT = 73
 EX_IOERR = 74
@@ -73,3 +74,9 @@ class InputDataError(RoadFrictionError):
     """An input file is not what it claims to be (not a sample file at all, say)."""
 
     exit_code = EX_DATAERR
+
+
+class ServiceUnavailableError(RoadFrictionError):
+    """A service the command needs is not reachable (a Dask scheduler, an MQTT broker)."""
+
+    exit_code = EX_UNAVAILABLE

@@ -31,8 +31,12 @@ from service.core.estimator import FrictionEstimator, Verdict
 from service.core.ground_speed import GroundSpeedSource, make_ground_speed_source
 from service.core.listeners import Listeners
 from service.core.qualifier import InputHealth, Qualifier, decide_qualifier
+from service.fleet.position import Fix, PositionTrack
 
 MAX_CATCHUP_CYCLES = 100
+POSITION_CAPACITY = 36_000
+"""GNSS positions kept for the events: an hour at 10 Hz (a maneuver ends seconds after its
+middle, so the track needs only seconds; an hour costs about 5 MB)."""
 """A longer silence (10 s at 100 ms) is a discontinuity: no catch-up burst is emitted."""
 INTEGRITY_HOLD_S = 1.0
 """A checksum or counter error keeps the qualifier NOT_WITHIN_SPEC this long."""
@@ -103,6 +107,16 @@ class FrameProcessor:
             self.decoder.on_gnss_speed = source.on_gnss
             if mapping.velocity_message is not None and mapping.velocity_is_ground:
                 self.decoder.on_ground_speed = source.on_sensor_speed
+        self.positions: PositionTrack | None = None
+        """The GNSS positions of ``can.position`` (the last hour at 10 Hz), for the events."""
+        if mapping.position_message is not None:
+            track = PositionTrack(capacity=POSITION_CAPACITY)
+            self.positions = track
+
+            def on_position(t: float, lat: float, lon: float, q: int | None) -> None:
+                track.append(Fix(t, lat, lon, q))
+
+            self.decoder.on_position = on_position
         gcfg = ecfg.ground_speed
         self._pedal_threshold = gcfg.pedal_threshold
         self._torque_threshold = gcfg.torque_threshold_nm

@@ -6,6 +6,12 @@ may hold several channels (buses): ``channel`` selects one, and without it the m
 are tallied per channel so that the caller can warn when several buses were mixed. What the
 daemon would have published goes to an optional python-can writer; maneuvers, per-sample
 values and published frames can be recorded for the events file, the CSV and the report.
+
+Every event object carries ``vehicle``, ``log`` (the file name of the log being read when the
+maneuver ended), a stable ``event_id`` (:func:`service.fleet.event_id.event_id`) and
+``position``: the GNSS position at the maneuver's middle, from a position track recorded
+beside the logs (``track``, :class:`service.fleet.position.PositionTrack`) or else from the
+vehicle's own ``can.position`` messages; ``null`` without either, or outside the track.
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ import can
 
 from service.can.encoder import FrameContent
 from service.core.estimator import ManeuverRecord, SampleTrace, VehicleRecord
+from service.fleet.event_id import event_id
+from service.fleet.position import PositionTrack
 from service.io.can_log import (
     NO_CHANNEL,
     ChannelFilter,
@@ -132,6 +140,8 @@ class Replayer:
             text; frames without a channel pass), as the daemon bound to one interface would;
             the others are counted in the result's ``other_channel`` and otherwise unseen
             (they neither anchor nor advance the output grid). ``None``: every channel.
+        vehicle: the vehicle's name in the events and their ids.
+        track: positions for the events (``None``: ``position`` is ``null``).
     """
 
     def __init__(
@@ -146,8 +156,13 @@ class Replayer:
         progress: Callable[[int, int], None] | None = None,
         filter_ids: bool = True,
         channel: str | None = None,
+        vehicle: str = "vehicle",
+        track: PositionTrack | None = None,
     ) -> None:
         self.processor = processor
+        self.vehicle = vehicle
+        self.track = track
+        self._log = ""
         self.channel = channel
         self.output_log = output_log
         self.events = events
@@ -181,7 +196,9 @@ class Replayer:
         # last point: freshness is judged against the newest frame.
         now = self.processor.decoder.last_t
         q = self.processor.qualifier(record.result.t_end if now is None else now)
-        obj = self.events.write(record, q) if self.events is not None else event_dict(record, q)
+        obj = self._identified(event_dict(record, q), f"wheel:{record.result.wheel}")
+        if self.events is not None:
+            self.events.write_object(obj)
         self.result.events.append(obj)
         rec = self.recording
         if rec is not None:
@@ -195,9 +212,25 @@ class Replayer:
     def _on_vehicle(self, record: VehicleRecord) -> None:
         now = self.processor.decoder.last_t
         q = self.processor.qualifier(record.estimate.t_end if now is None else now)
-        obj = (self.events.write_vehicle(record, q) if self.events is not None
-               else vehicle_event_dict(record, q))
+        obj = self._identified(vehicle_event_dict(record, q),
+                               f"vehicle:{record.estimate.phase}")
+        if self.events is not None:
+            self.events.write_object(obj)
         self.result.vehicle_events.append(obj)
+
+    def _identified(self, obj: dict[str, Any], kind: str) -> dict[str, Any]:
+        """``obj`` with its vehicle, log, stable id and position (module docstring)."""
+        t0, t1 = obj.get("t_start"), obj.get("t_end")
+        fix = None
+        track = self.track if self.track is not None else self.processor.positions
+        if track is not None and t0 is not None and t1 is not None:
+            fix = track.at(0.5 * (float(t0) + float(t1)))
+        obj["vehicle"] = self.vehicle
+        obj["log"] = self._log
+        obj["event_id"] = event_id(self.vehicle, self._log, kind,
+                                   None if t0 is None else float(t0))
+        obj["position"] = None if fix is None else fix.to_json()
+        return obj
 
     def _on_trace(self, s: SampleTrace) -> None:
         if self.timeseries is not None:
@@ -293,6 +326,7 @@ class Replayer:
         try:
             for index, path in enumerate(paths):
                 res.files += 1
+                self._log = Path(path).name
                 flt = IdFilter(self.processor.mapped_ids) if self.filter_ids else None
                 cflt = ChannelFilter(self.channel) if self.channel is not None else None
                 try:

@@ -139,6 +139,9 @@ class InputDecoder:
         """Called with (timestamp, m/s) for every valid GNSS speed."""
         self.on_ground_speed: Callable[[float, float], None] | None = None
         """Called with (timestamp, m/s) for every valid ``can.velocity`` value."""
+        self.on_position: Callable[[float, float, float, int | None], None] | None = None
+        """Called with (timestamp, latitude °, longitude °, fix quality or ``None``) for every
+        valid ``can.position`` (a fix quality of 0, no fix, is not passed on)."""
 
     # -- per frame ---------------------------------------------------------------------------
 
@@ -244,6 +247,8 @@ class InputDecoder:
             self.accel_pedal = self._read(spec.accel_pedal, big, little)
         if spec.drive_torque is not None:
             self.drive_torque_nm = self._read(spec.drive_torque, big, little)
+        if spec.position is not None and self.on_position is not None:
+            self._decode_position(spec.position, big, little, t_s)
 
         if not state.wheel_fields:
             return None
@@ -278,6 +283,22 @@ class InputDecoder:
             self._velocity = phys * sig.to_si
             if self.on_ground_speed is not None and self._last_t is not None:
                 self.on_ground_speed(self._last_t, self._velocity)
+
+    def _decode_position(self, pos: tuple[SignalLayout, SignalLayout, SignalLayout | None],
+                         big: int, little: int, t_s: float) -> None:
+        lat_lay, lon_lay, fix_lay = pos
+        lat = self._read(lat_lay, big, little)
+        lon = self._read(lon_lay, big, little)
+        quality = None
+        if fix_lay is not None:
+            quality = fix_lay.raw(big if fix_lay.big_endian else little)
+            if quality <= 0:
+                return  # no fix: the receiver says its position is not one
+        if lat is None or lon is None or not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            self.stats.invalid(f"range {lat_lay.name}/{lon_lay.name}")
+            return
+        assert self.on_position is not None
+        self.on_position(t_s, lat, lon, quality)
 
     def _decode_motion(self, spec: MappedMessage, big: int, little: int, t_s: float) -> None:
         """The accelerometer and GNSS roles: handed to their listeners as they arrive (the

@@ -108,6 +108,8 @@ class MappedMessage:
     gnss_speed: ScaledSignal | None = None
     accel_pedal: SignalLayout | None = None
     drive_torque: SignalLayout | None = None
+    position: tuple[SignalLayout, SignalLayout, SignalLayout | None] | None = None
+    """(latitude, longitude, fix quality) in degrees and the receiver's raw code."""
 
 
 @dataclass(frozen=True)
@@ -123,6 +125,7 @@ class InputMapping:
     gnss_message: tuple[int, bool] | None = None
     drive_message: tuple[int, bool] | None = None
     velocity_is_ground: bool = True
+    position_message: tuple[int, bool] | None = None
     """``can.velocity`` is an independent ground speed (not the ABS unit's wheel-based one)."""
 
     @property
@@ -354,6 +357,9 @@ class _Roles:
     gnss: ScaledSignal | None = None
     pedal: SignalLayout | None = None
     torque: SignalLayout | None = None
+    lat: SignalLayout | None = None
+    lon: SignalLayout | None = None
+    fix: SignalLayout | None = None
 
     def layouts(self) -> list[SignalLayout]:
         """Every mapped signal's layout (their bits must not overlap)."""
@@ -362,7 +368,8 @@ class _Roles:
             out.append(self.velocity.layout)
         if self.qualifier is not None:
             out.append(self.qualifier[0])
-        out += [x for x in (self.switch, self.pressure, self.abs, self.pedal, self.torque) if x]
+        out += [x for x in (self.switch, self.pressure, self.abs, self.pedal, self.torque,
+                            self.lat, self.lon, self.fix) if x]
         out += [x.layout for x in (self.accel, self.gnss) if x]
         return out
 
@@ -501,6 +508,35 @@ def _resolve_drive(r: _Resolver) -> None:
             ("torque", "drive_torque", dcfg.drive_torque)))
 
 
+DEGREE_UNITS = frozenset({"", "deg", "degree", "degrees", "°", "deg n", "deg e"})
+"""Units a latitude or longitude signal may carry in a DBC (none: degrees assumed)."""
+
+
+def _resolve_position(r: _Resolver) -> None:
+    pcfg = r.config.can.position
+    if pcfg is None:
+        return
+    _resolve_layouts(r, pcfg.message, "can.position", (
+        ("lat", "latitude", pcfg.latitude), ("lon", "longitude", pcfg.longitude),
+        ("fix", "fix", pcfg.fix)))
+    entry = r.roles.get(pcfg.message)
+    if entry is None:
+        return
+    for key, lay, bound in (("latitude", entry.lat, 90.0), ("longitude", entry.lon, 180.0)):
+        if lay is None:
+            continue
+        unit = (lay.unit or "").strip().lower()
+        if unit not in DEGREE_UNITS:
+            r.problems.append((f"can.position.{key}", f"{lay.name} is in {lay.unit!r}: a "
+                               "position must be in degrees"))
+        # The signal must reach the whole range (a truncated one would fold positions).
+        raw_lo, raw_hi = (-lay.sign_bit, lay.sign_bit - 1) if lay.sign_bit else (0, lay.mask)
+        top = min(abs(lay.physical(raw_lo)), abs(lay.physical(raw_hi)))
+        if top < bound - abs(lay.scale):
+            r.problems.append((f"can.position.{key}", f"{lay.name} reaches only ±{top:g}°, "
+                               f"a {key} needs ±{bound:g}°"))
+
+
 def _resolve_brake(r: _Resolver) -> None:
     bcfg = r.config.can.brake
     if bcfg is not None:
@@ -587,6 +623,8 @@ def _mapped_message(r: _Resolver, name: str, entry: _Roles) -> MappedMessage:
         gnss_speed=entry.gnss,
         accel_pedal=entry.pedal,
         drive_torque=entry.torque,
+        position=((entry.lat, entry.lon, entry.fix)
+                  if entry.lat is not None and entry.lon is not None else None),
     )
 
 
@@ -613,6 +651,7 @@ def build_input_mapping(
     _resolve_acceleration(r)
     _resolve_drive(r)
     _resolve_brake(r)
+    _resolve_position(r)
     for name in can_cfg.messages:
         if name not in r.roles and name not in r.refused:
             r.problems.append((f"can.messages.{name}", f"message {name!r} carries no mapped "
@@ -621,7 +660,7 @@ def build_input_mapping(
 
     messages: dict[tuple[int, bool], MappedMessage] = {}
     wheel_keys: list[tuple[int, bool]] = []
-    velocity_key = brake_key = accel_key = gnss_key = drive_key = None
+    velocity_key = brake_key = accel_key = gnss_key = drive_key = position_key = None
     for name, entry in r.roles.items():
         mapped = _mapped_message(r, name, entry)
         key = (mapped.frame_id, mapped.is_extended)
@@ -638,11 +677,13 @@ def build_input_mapping(
             gnss_key = key
         if mapped.accel_pedal is not None or mapped.drive_torque is not None:
             drive_key = key
+        if mapped.position is not None:
+            position_key = key
     if r.problems:
         raise ConfigError([f"{field}: {text}" for field, text in r.problems])
     ground = can_cfg.velocity is not None and can_cfg.velocity.kind == "ground"
     return InputMapping(messages, tuple(wheel_keys), velocity_key, brake_key, db.source,
-                        accel_key, gnss_key, drive_key, ground)
+                        accel_key, gnss_key, drive_key, ground, position_key)
 
 
 def ground_speed_source(config: Config, mapping: InputMapping) -> str:

@@ -54,6 +54,7 @@ from service.cli.config_option import add_config_option, config_path, load_cli_c
 from service.cli.no_input import nothing_estimated
 from service.cli.progress import Progress
 from service.errors import EX_NOINPUT, EX_USAGE, InputDataError, UsageError
+from service.fleet.manifest import vehicle_from_config, vehicle_name_ok
 from service.io.can_log import NO_CHANNEL, channel_name, open_log_writer
 from service.io.events_jsonl import EventsWriter
 from service.io.input_file import InputFileError, read_input
@@ -61,6 +62,7 @@ from service.io.output_stream import GuardedOutput, open_text_output
 from service.io.paths import OutputKind, PathGuard
 from service.io.state_file import check_replaceable, write_state
 from service.io.timeseries_csv import TimeseriesWriter
+from service.io.track_csv import read_track
 from service.replay import Replayer, ReplayResult
 from service.scoring import score
 from service.startup import Pipeline, build_pipeline
@@ -77,7 +79,7 @@ def add_subparser(sub: Any) -> None:
         help="run recorded CAN logs through the daemon's decoder, estimator and encoder",
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
-    p.add_argument("logs", type=Path, nargs="+", metavar="LOG",
+    p.add_argument("logs", type=Path, nargs="*", metavar="LOG",
                    help="CAN logs, replayed in order as one stream")
     add_config_option(p, "the configuration of the car that recorded the logs (role mapping, "
                       "vehicle, estimator)")
@@ -104,6 +106,26 @@ def add_subparser(sub: Any) -> None:
                    help="score the vehicle verdicts against a simulator truth file "
                    "(roadfriction simulate --truth): confusion matrix per tier, dangerous "
                    "errors, coverage")
+    p.add_argument("--vehicle", metavar="NAME", type=_vehicle_arg,
+                   help="the vehicle's name in the events and their stable ids (default: the "
+                   "configuration file's name without its suffix)")
+    p.add_argument("--track", type=Path, metavar="TRACK.csv",
+                   help="a GNSS position track recorded beside the logs (columns t, lat_deg, "
+                   "lon_deg[, fix], the logs' clock): each event gets the position at its "
+                   "middle")
+    fleet = p.add_argument_group(
+        "fleet archive", "replay a fleet's archive instead of LOG...: each vehicle's logs in "
+        "time order in one task, vehicles in parallel; events to a Parquet dataset "
+        "partitioned by vehicle (the fleet extra)")
+    fleet.add_argument("--manifest", type=Path, metavar="FLEET.csv",
+                       help="the archive: a CSV with columns vehicle, log, config[, track] "
+                       "(paths relative to the manifest)")
+    fleet.add_argument("--out", type=Path, metavar="DATASET",
+                       help="the events dataset directory (with --manifest)")
+    fleet.add_argument("--jobs", type=_jobs_arg, default=None, metavar="N",
+                       help="local worker processes (default: the number of CPUs)")
+    fleet.add_argument("--scheduler", metavar="tcp://HOST:8786",
+                       help="run on this Dask distributed scheduler instead of local processes")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--no-progress", action="store_true", help="never draw the progress line")
     p.set_defaults(func=run)
@@ -114,6 +136,25 @@ def _channel_arg(text: str) -> str:
     if not text or text != text.strip() or any(c.isspace() for c in text):
         raise argparse.ArgumentTypeError(f"not a channel name: {text!r}")
     return channel_name(text)
+
+
+def _jobs_arg(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 1024:
+        raise argparse.ArgumentTypeError(f"not a number of processes (1-1024): {text!r}")
+    return n
+
+
+def _vehicle_arg(text: str) -> str:
+    """``--vehicle``: a name of 1-64 letters, digits, ``-``, ``_`` or ``.`` (it names a
+    dataset partition and an MQTT topic level)."""
+    if not vehicle_name_ok(text):
+        raise argparse.ArgumentTypeError(
+            f"not a vehicle name: {text!r} (1-64 letters, digits, '-', '_', '.')")
+    return text
 
 
 def summary_dict(pipe: Pipeline, res: ReplayResult) -> dict[str, Any]:
@@ -249,8 +290,29 @@ def print_score(s: dict[str, Any], name: str) -> None:
         print(f"    wrong in the brakes after each change of tyre: {s['wrong_after_change']}")
 
 
+SINGLE_ONLY = ("events", "series", "output_log", "report", "state", "save_state", "track",
+               "truth", "channel", "vehicle")
+"""Options of a replay of LOG... that an archive replay does not take."""
+
+
 def run(args: argparse.Namespace) -> int:
     """Replay the logs and write the requested outputs."""
+    if args.manifest is not None:
+        if args.logs:
+            raise UsageError("--manifest replays the logs it lists: give no LOG as well")
+        given = [f"--{name.replace('_', '-')}" for name in SINGLE_ONLY
+                 if getattr(args, name) not in (None, False)]
+        if given:
+            raise UsageError(f"--manifest does not take {', '.join(given)} (each vehicle's "
+                             "events go to the --out dataset)")
+        from service.cli.replay_archive import run_archive_command
+
+        return run_archive_command(args)
+    if not args.logs:
+        raise UsageError("nothing to replay: give LOG... or --manifest FLEET.csv")
+    given = [f"--{n}" for n in ("out", "jobs", "scheduler") if getattr(args, n) is not None]
+    if given:
+        raise UsageError(f"{', '.join(given)}: only with --manifest")
     if args.report is not None:
         try:
             import matplotlib  # noqa: F401
@@ -266,6 +328,15 @@ def run(args: argparse.Namespace) -> int:
     if args.state is not None and not pipe.startup.state_restored:
         raise InputDataError(f"--state {args.state}: no such calibration state file")
     check_paths(args, pipe)
+    track = None
+    if args.track is not None:
+        track, track_problems = read_track(args.track)
+        for line in track_problems[:MAX_PROBLEMS_PRINTED]:
+            print(f"roadfriction: {line}: skipped", file=sys.stderr)
+        if len(track_problems) > MAX_PROBLEMS_PRINTED:
+            print(f"roadfriction: … {len(track_problems) - MAX_PROBLEMS_PRINTED:,} more "
+                  f"unusable track lines", file=sys.stderr)
+    vehicle = args.vehicle or vehicle_from_config(config_path(args)[0])
     progress = Progress("replay", stream=sys.stderr)
     if args.no_progress:
         progress.enabled = False
@@ -294,6 +365,8 @@ def run(args: argparse.Namespace) -> int:
             realtime=args.realtime,
             filter_ids=not args.no_filter,
             channel=args.channel,
+            vehicle=vehicle,
+            track=track,
             progress=(lambda n, i: progress.update(n, names[i])) if progress.enabled else None,
         )
         try:
@@ -359,6 +432,7 @@ def check_paths(args: argparse.Namespace, pipe: Pipeline) -> None:
     guard.input(pipe.mapping.database.path, "DBC")
     guard.input(pipe.output.database.path, "output DBC")
     guard.input(args.state, "--state")
+    guard.input(args.track, "--track")
     guard.output(args.output_log, "--output-log")
     guard.output(args.events, "--events")
     guard.output(args.series, "--series")

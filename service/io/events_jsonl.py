@@ -140,6 +140,10 @@ class EventsWriter:
         """Append one vehicle event; returns its object."""
         return self._emit(vehicle_event_dict(record, qualifier))
 
+    def write_object(self, obj: dict[str, Any]) -> dict[str, Any]:
+        """Append an event object already formed (and completed by the replay)."""
+        return self._emit(obj)
+
     def _emit(self, obj: dict[str, Any]) -> dict[str, Any]:
         self._stream.write(json.dumps(obj, allow_nan=False) + "\n")
         self._stream.flush()
