@@ -252,3 +252,100 @@ def test_archive_options_are_checked(args: list[str]) -> None:
 def test_run_archive_keeps_the_manifest_order(fleet: Path) -> None:
     results = run_archive(read_manifest(fleet / "fleet.csv"), jobs=2)
     assert [r.vehicle for r in results] == ["car-a", "car-b", "car-c"]
+
+
+# -- the simulated fleet, its positions and the map ---------------------------------------------
+
+@pytest.fixture(scope="module")
+def sim_fleet(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A simulated fleet of 3 cars, 8 brakes each, replayed into a dataset."""
+    pytest.importorskip("pyarrow")
+    d = tmp_path_factory.mktemp("simfleet")
+    assert main(["simulate", "--scenario", "fleet", "--vehicles", "3", "--maneuvers", "8",
+                 "--seed", "5", "--out", str(d / "fleet"), "--no-progress"]) == 0
+    assert main(["replay", "--manifest", str(d / "fleet" / "fleet.csv"), "--out",
+                 str(d / "events"), "--no-progress"]) == 0
+    return d
+
+
+def test_fleet_cars_carry_their_gnss_position_into_every_event(sim_fleet: Path) -> None:
+    events = [e for e in _dataset_events(sim_fleet / "events").values()
+              if e["kind"] == "vehicle"]
+    assert len(events) == 24
+    network = json.loads((sim_fleet / "fleet" / "network.json").read_text())
+    assert any(s["lubricated"] for s in network["segments"])
+    for car in ("car001", "car002", "car003"):
+        truth = json.loads((sim_fleet / "fleet" / f"{car}.truth.json").read_text())
+        mine = sorted((e for e in events if e["vehicle"] == car), key=lambda e: e["t_start"])
+        assert len(mine) == len(truth["maneuvers"]) == 8
+        for e, m in zip(mine, truth["maneuvers"], strict=True):
+            pos = e["position"]
+            assert pos is not None and pos["fix"] == 2  # from the car's own GnssPosition frames
+            # Within 10 m of the truth (1.5 m receiver noise, 0.1 s between fixes).
+            assert abs(pos["lat_deg"] - m["lat_deg"]) * 111_320 < 10.0
+            assert m["surface"] == network["segments"][m["segment"]]["surface"]
+
+
+def test_the_map_of_a_fleet_is_geojson_with_a_picture(sim_fleet: Path, tmp_path: Path) -> None:
+    pytest.importorskip("h3")
+    out = tmp_path / "map"
+    assert main(["map", str(sim_fleet / "events"), "--out", str(out), "--min-observations",
+                 "1", "--json"]) == 0
+    doc = json.loads((out / "map.geojson").read_text())
+    feats = doc["features"]
+    assert doc["type"] == "FeatureCollection" and feats
+    assert sum(f["properties"]["observations"] for f in feats) == 24
+    for f in feats:
+        ring = f["geometry"]["coordinates"][0]
+        assert len(ring) == 7 and ring[0] == ring[-1]  # a closed hexagon
+        assert f["properties"]["status"] in ("high", "slippery")
+    assert (out / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The same events with a higher bar: a cell seen once is unconfirmed, not a fact.
+    assert main(["map", str(sim_fleet / "events"), "--out", str(tmp_path / "m2"),
+                 "--min-observations", "100"]) == 0
+    doc2 = json.loads((tmp_path / "m2" / "map.geojson").read_text())
+    assert {f["properties"]["status"] for f in doc2["features"]} == {"unconfirmed"}
+
+
+def test_map_refuses_what_it_cannot_map(fleet: Path, tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("h3")
+    pytest.importorskip("pyarrow")
+    ds = tmp_path / "nopos"
+    assert main(["replay", "--manifest", str(fleet / "fleet.csv"), "--out", str(ds),
+                 "--no-progress"]) == 0
+    assert main(["map", str(ds), "--out", str(tmp_path / "m")]) == 66  # no positions
+    assert "no vehicle event with a position" in capsys.readouterr().err
+    junk = tmp_path / "junk"
+    junk.mkdir()
+    (junk / "x.parquet").write_bytes(b"not parquet")
+    assert main(["map", str(junk), "--out", str(tmp_path / "m")]) == 65
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"kind": "vehicle"}\nnot json\n')
+    assert main(["map", str(bad), "--out", str(tmp_path / "m")]) == 65
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith("bad.jsonl:line 2: not an event (Expecting value: line 1 column 1 "
+                            "(char 0))")
+
+
+def test_the_position_role_is_checked_against_the_dbc(tmp_path: Path) -> None:
+    from service.can.mapping import build_input_mapping
+    from service.config import Config
+    from service.errors import ConfigError
+
+    ok = Config.model_validate({"can": {"position": {
+        "message": "GnssPosition", "latitude": "GnssLatitude", "longitude": "GnssLongitude",
+        "fix": "GnssFixQuality"}}})
+    mapping = build_input_mapping(ok)
+    assert mapping.position_message == (0xF4, False)
+    with pytest.raises(ValueError, match=r"both name GnssSpeed\.GnssSpeed"):
+        Config.model_validate({"can": {"position": {
+            "message": "GnssSpeed", "latitude": "GnssSpeed", "longitude": "GnssSpeed"}}})
+    bad = Config.model_validate({"can": {"position": {
+        "message": "VehicleAccel", "latitude": "LongAccel", "longitude": "NoSuchSignal"}}})
+    with pytest.raises(ConfigError) as exc:
+        build_input_mapping(bad)
+    text = str(exc.value)
+    assert "can.position.latitude: LongAccel is in 'm/s^2': a position must be in degrees" in text
+    assert "can.position.latitude: LongAccel reaches only ±32°, a latitude needs ±90°" in text
+    assert "can.position.longitude" in text and "NoSuchSignal" in text

@@ -57,13 +57,15 @@ try:  # the command modules import python-can, cantools, numpy: a Ctrl-C may lan
         estimate,
         monitor,
         replay,
+        road_map,
         run,
         simulate,
     )
 except KeyboardInterrupt:
     raise SystemExit(EXIT_INTERRUPTED) from None
 
-COMMANDS = (demo, run, monitor, replay, simulate, estimate, check_config, design_filter)
+COMMANDS = (demo, run, monitor, replay, road_map, simulate, estimate, check_config,
+            design_filter)
 EXIT_BROKEN_PIPE = 141
 """stdout is a pipe nobody reads any more: 128 + SIGPIPE, as the shell reports ``cat``."""
 

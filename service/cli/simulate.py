@@ -22,13 +22,15 @@ from pathlib import Path
 from typing import Any
 
 from service.cli.progress import Progress
-from service.errors import OutputError
+from service.errors import OutputError, UsageError
 from service.io.can_log import open_log_writer
 from service.io.output_stream import GuardedOutput, PartialOutputs, open_text_output
 from service.io.paths import PathGuard
 
 # service.sim.scenario.SCENARIOS, imported lazily
-SCENARIO_NAMES = ("drift", "fourwheel", "mixed", "production", "swap", "thesis", "traction")
+SCENARIO_NAMES = ("drift", "fleet", "fourwheel", "mixed", "production", "swap", "thesis",
+                  "traction")
+MAX_VEHICLES = 10_000
 
 
 def add_subparser(sub: Any) -> None:
@@ -46,7 +48,11 @@ def add_subparser(sub: Any) -> None:
                    help="seed of the random surfaces, demands and sensor noise, >= 0 "
                    "(default 1; the same seed gives the same log)")
     p.add_argument("--out", type=Path, required=True, metavar="DRIVE.log",
-                   help="the CAN log to write (format from the suffix: .log, .asc, .blf, ...)")
+                   help="the CAN log to write (format from the suffix: .log, .asc, .blf, ...); "
+                   "with --scenario fleet, the directory to write the fleet into")
+    p.add_argument("--vehicles", type=int, metavar="N",
+                   help="--scenario fleet: the number of cars (default 20); --maneuvers is "
+                   "then each car's brakes (default 40)")
     p.add_argument("--truth", type=Path, metavar="TRUTH.json",
                    help="also write the truth of every maneuver (for replay --truth)")
     p.add_argument("--tire", choices=("brush", "magic_formula"), default="brush",
@@ -58,6 +64,10 @@ def add_subparser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate and write."""
+    if args.scenario == "fleet":
+        return run_fleet(args)
+    if args.vehicles is not None:
+        raise UsageError("--vehicles is for --scenario fleet")
     from service.sim.drive import SimulationConfig, Simulator
     from service.sim.scenario import build_program
     from service.sim.truth import truth_document, truth_text
@@ -109,4 +119,45 @@ def run(args: argparse.Namespace) -> int:
           f"{sim.sim_time_s:.1f} s of driving, {frames:,} frames in {wall:.2f} s "
           f"({sim.sim_time_s / wall:.0f}x real time) -> {args.out}")
     print(f"  replay: roadfriction replay {args.out} --config {doc_cfg}")
+    return 0
+
+
+def run_fleet(args: argparse.Namespace) -> int:
+    """``--scenario fleet``: N cars over one road network (:mod:`service.sim.fleet`)."""
+    from service.sim.fleet import simulate_fleet
+
+    vehicles = 20 if args.vehicles is None else args.vehicles
+    brakes = 40 if args.maneuvers is None else args.maneuvers
+    if not 1 <= vehicles <= MAX_VEHICLES:
+        raise UsageError(f"--vehicles must be between 1 and {MAX_VEHICLES}, not {vehicles}")
+    if not 1 <= brakes <= 10_000:
+        raise UsageError(f"--maneuvers must be between 1 and 10000 per car, not {brakes}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be a whole number >= 0, not {args.seed}")
+    if args.truth is not None:
+        raise UsageError("--scenario fleet writes each car's truth into --out; no --truth")
+    if args.out.exists() and not args.out.is_dir():
+        raise OutputError(f"--out {args.out}: exists and is not a directory")
+    if args.out.is_dir() and any(args.out.iterdir()):
+        raise OutputError(f"--out {args.out}: not empty (a fleet is written into a new or "
+                          "empty directory)")
+    progress = Progress("simulate", unit="cars", stream=sys.stderr)
+    if args.no_progress:
+        progress.enabled = False
+    start = time.perf_counter()
+    try:
+        summary = simulate_fleet(args.out, vehicles, brakes, args.seed,
+                                 on_car=lambda n, total: progress.update(n, f"of {total}"))
+    except OSError as exc:
+        raise OutputError(f"--out {args.out}: {exc.strerror or exc}") from None
+    finally:
+        progress.close()
+    wall = time.perf_counter() - start
+    slippery = sum(1 for s in summary.network.segments if s.surface != "dry")
+    print(f"simulated a fleet of {vehicles} cars, {summary.brakes} brakes, "
+          f"{summary.simulated_s:.0f} s of driving, {summary.frames:,} frames in {wall:.1f} s "
+          f"-> {args.out}")
+    print(f"  road network: {len(summary.network.segments)} segments, {slippery} slippery "
+          f"(network.json)")
+    print(f"  replay: roadfriction replay --manifest {summary.manifest} --out EVENTS")
     return 0

@@ -28,6 +28,7 @@ from service.sim.motion_sensors import (
     GradeProfile,
 )
 from service.sim.program import BrakeManeuver, Program
+from service.sim.road_network import M_PER_DEG_LAT, Route
 from service.sim.sensors import (
     FaultConfig,
     FaultInjector,
@@ -38,13 +39,19 @@ from service.sim.sensors import (
     ToothedWheelSensor,
     WheelSensorConfig,
 )
-from service.sim.surface import SURFACES, make_tire
+from service.sim.surface import SURFACES, make_tire, sample_surface
 from service.sim.tire import TireCurve, regression_slope
 from service.sim.vehicle import G, LoadTransfer, VehicleParams, resistance_n
 
 WHEEL_NAMES = ("fl", "fr", "rl", "rr")
 DRIVEN = {"front": (0, 1), "rear": (2, 3), "all": (0, 1, 2, 3)}
 PEDAL_FULL_MU = 0.35
+POSITION_PERIOD_S = 0.1
+"""``GnssPosition`` every 100 ms (a 10 Hz receiver)."""
+POSITION_NOISE_M = 1.5
+"""The receiver's position noise, m per axis (RMS): a consumer GNSS in the open."""
+ROUTE_LOOKAHEAD_M = 150.0
+"""Where along its route the car is taken to brake when its road is drawn (metres on)."""
 """Traction force (as a fraction of the car's weight) the pedal's full travel asks for."""
 T0_DEFAULT = 1767225600.0  # 2026-01-01 00:00:00 UTC: log timestamps look like a real capture
 
@@ -89,10 +96,20 @@ class ManeuverTruth:
     peak_demand_target: float = 0.0
     braked_wheels: list[str] = field(default_factory=list)
     tyre_set: int = 0
+    segment: int | None = None
+    """The road segment the brake began on (fleet drives over a road network)."""
+    position: tuple[float, float] | None = None
+    """(latitude, longitude) of the brake's middle, degrees (fleet drives)."""
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of the truth file."""
-        return {
+        extra: dict[str, Any] = {}
+        if self.segment is not None:
+            extra["segment"] = self.segment
+        if self.position is not None:
+            extra["lat_deg"] = round(self.position[0], 7)
+            extra["lon_deg"] = round(self.position[1], 7)
+        return {**extra,
             "index": self.index,
             "t_start": round(self.t_start, 6),
             "t_end": round(self.t_end, 6),
@@ -148,6 +165,7 @@ class _DriveRun:
         self.next_slow = cfg.slow_period_s
         self.next_gnss = cfg.gnss.period_s
         self.next_accel = cfg.accelerometer.period_s
+        self.next_position = POSITION_PERIOD_S
         self.x = 0.0
         self.grade = 0.0
         self.brake_state = (False, 0.0, False)  # pressed, pressure, ABS
@@ -177,6 +195,8 @@ class _DriveRun:
         dt = cfg.step_s
         motion = sim.program.motion_sensors
         hilly = sim.program.hilly
+        route = sim.route
+        next_position = self.next_position
         driven = DRIVEN[sim.program.drive]
         style = sim.program.style
         shares = sim.program.brake_share
@@ -259,9 +279,10 @@ class _DriveRun:
                 sim.accelerometer.step(dt, accel, grade,
                                         sim.accelerometer.pitch_rad(a_eq))
                 sim.gnss.step(v_new)
-            if hilly:
+            if hilly or route is not None:
                 x += 0.5 * (v + v_new) * dt
-                grade = cfg.grade.grade(x, sim.grade_phases)
+                if hilly:
+                    grade = cfg.grade.grade(x, sim.grade_phases)
             t, v = t_new, v_new
             brake_state = (demand > 0.0, pressure, abs_on)
             while next_wheel <= t + 1e-12:
@@ -280,6 +301,10 @@ class _DriveRun:
                 while next_gnss <= t + 1e-12:
                     emit(next_gnss + 0.003, sim.frames.gnss_speed(0.0, sim.gnss.read()))
                     next_gnss += cfg.gnss.period_s
+            if route is not None:
+                while next_position <= t + 1e-12:
+                    emit(next_position + 0.004, sim.position_frame(route, x))
+                    next_position += POSITION_PERIOD_S
             tau += dt
             if demand_of is not None and v < style.min_speed_after_brake_mps:
                 break
@@ -288,6 +313,7 @@ class _DriveRun:
         self.t, self.v, self.accel, self.x, self.grade = t, v, accel, x, grade
         self.next_wheel, self.next_slow = next_wheel, next_slow
         self.next_gnss, self.next_accel = next_gnss, next_accel
+        self.next_position = next_position
         self.brake_state = brake_state
         self.flush(t - 0.05)  # every frame sent before this has arrived, jitter included
 
@@ -298,8 +324,12 @@ class Simulator:
     """Runs a program; frames go to ``on_frame`` in timestamp order."""
 
     def __init__(self, program: Program, seed: int, config: SimulationConfig | None = None,
-                 record_series: bool = False) -> None:
+                 record_series: bool = False, route: Route | None = None) -> None:
         self.program = program
+        self.route = route
+        """A fleet car's way over a road network: each brake's road is the surface of the
+        segment it begins on, and ``GnssPosition`` frames (10 Hz) give the position."""
+        self._route_rng = np.random.default_rng([seed, 0x60AD])
         self.config = cfg = config or SimulationConfig()
         self.rng = np.random.default_rng([seed, 0x5EED])
         p = cfg.vehicle
@@ -341,6 +371,14 @@ class Simulator:
         maneuvers = self.program.maneuvers
         factors = self.program.wheel_stiffness
         for n, m in enumerate(maneuvers):
+            segment = None
+            if self.route is not None:
+                # The road of a network segment: drawn where the car will brake (it brakes
+                # about 100-300 m on, after accelerating and cruising; the segment it is on
+                # now is the best guess a driver's route gives).
+                segment = self.route.at(run.x + ROUTE_LOOKAHEAD_M)[0]
+                m = replace(m, surface=sample_surface(SURFACES[segment.surface],
+                                                      self._route_rng))
             tire = make_tire(m.surface, cfg.tire_model)
             run.wheel_tires = None
             if any(f != 1.0 for f in factors):
@@ -362,9 +400,27 @@ class Simulator:
                 self.accelerations.append(self._accel_truth)
                 self._accel_truth = None
             run.advance(m.cruise_s, None, None, tire, None)
+            if self.route is not None:
+                here = self.route.at(run.x)[0]
+                if segment is not None and here.surface != segment.surface:
+                    # The brake begins on another road than the one drawn: it is that road's.
+                    m = replace(m, surface=sample_surface(SURFACES[here.surface],
+                                                          self._route_rng))
+                    tire = make_tire(m.surface, cfg.tire_model)
+                    run.wheel_tires = None
+                    if any(f != 1.0 for f in factors):
+                        run.wheel_tires = [
+                            make_tire(replace(m.surface, stiffness=m.surface.stiffness * f),
+                                      cfg.tire_model) for f in factors]
+                segment = here
             truth = self._truth(m, t0 + run.t, tire)
+            x_start = run.x
             run.advance(m.duration_s, m.demand, None, tire, truth)
             truth.t_end = t0 + run.t
+            if self.route is not None and segment is not None:
+                _, lat, lon = self.route.at(0.5 * (x_start + run.x))
+                truth.segment = segment.id
+                truth.position = (lat, lon)
             self.truth.append(truth)
             if progress is not None:
                 progress(n + 1, len(maneuvers))
@@ -374,6 +430,15 @@ class Simulator:
         return self.truth
 
     # -- frames ------------------------------------------------------------------------------
+
+    def position_frame(self, route: Route, x_m: float) -> can.Message:
+        """``GnssPosition`` at ``x_m`` along the route, with the receiver's noise (σ
+        :data:`POSITION_NOISE_M` per axis)."""
+        _, lat, lon = route.at(x_m)
+        east, north = self._route_rng.normal(0.0, POSITION_NOISE_M, 2)
+        lat += north / M_PER_DEG_LAT
+        lon += east / (M_PER_DEG_LAT * math.cos(math.radians(lat)))
+        return self.frames.gnss_position(0.0, lat, lon, 2)
 
     def _wheel_frame(self, t: float, emit: Callable[[float, can.Message], None]) -> None:
         speeds: list[float | str] = []

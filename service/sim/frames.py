@@ -1,7 +1,8 @@
 """CAN frames of the simulated car, encoded with the project DBC through cantools exactly as a
 real ECU's frames are described: ``WheelSpeeds`` (10 ms), ``VehicleSpeed`` (20 ms, E2E CRC,
 alive counter, qualifier), ``BrakeStatus`` (20 ms, E2E CRC, alive counter), and on a production
-car ``VehicleAccel`` (10 ms), ``Powertrain`` (20 ms) and ``GnssSpeed`` (100 ms)."""
+car ``VehicleAccel`` (10 ms), ``Powertrain`` (20 ms) and ``GnssSpeed`` (100 ms); on a fleet
+car ``GnssPosition`` (100 ms)."""
 
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ class FrameBuilder:
         self._accel = db.get_message_by_name("VehicleAccel")
         self._powertrain = db.get_message_by_name("Powertrain")
         self._gnss = db.get_message_by_name("GnssSpeed")
+        self._position = db.get_message_by_name("GnssPosition")
         self._speed_id = int(self._speed.dbc.attributes["E2EDataID"].value)
         self._brake_id = int(self._brake.dbc.attributes["E2EDataID"].value)
         self._speed_counter = 0
@@ -88,3 +90,9 @@ class FrameBuilder:
         """``GnssSpeed``: speed over ground, m/s."""
         data = self._gnss.encode({"GnssSpeed": min(max(v_mps, 0.0), 655.0)}, strict=False)
         return self._message(t, self._gnss.frame_id, data)
+
+    def gnss_position(self, t: float, lat_deg: float, lon_deg: float, fix: int) -> can.Message:
+        """``GnssPosition``: WGS-84 degrees and the fix quality (0 none … 3 RTK)."""
+        data = self._position.encode({"GnssLatitude": lat_deg, "GnssLongitude": lon_deg,
+                                      "GnssFixQuality": fix}, strict=False)
+        return self._message(t, self._position.frame_id, data)
