@@ -15,6 +15,8 @@ never reads a clock or touches a file: time comes from frame and sample timestam
 - :mod:`service.cli`: the command line, one module per command.
 - :mod:`service.replay`, :mod:`service.report`, :mod:`service.scoring`: offline replay, its
   report, and scoring against the simulator's truth; :mod:`service.sim`: the simulator.
+- :mod:`service.fleet`: positions and stable ids of events, a fleet's archive replayed on
+  local processes or Dask, the road-friction map per H3 cell.
 - :mod:`service.research`: the comparison differentiators of the thesis page and the
   benchmarks (no product module imports it).
 - :mod:`service.config` (validated models), :mod:`service.errors` (typed exceptions with exit

@@ -349,3 +349,34 @@ def test_the_position_role_is_checked_against_the_dbc(tmp_path: Path) -> None:
     assert "can.position.latitude: LongAccel is in 'm/s^2': a position must be in degrees" in text
     assert "can.position.latitude: LongAccel reaches only ±32°, a latitude needs ±90°" in text
     assert "can.position.longitude" in text and "NoSuchSignal" in text
+
+
+def test_a_dask_worker_killed_mid_archive_loses_and_duplicates_nothing(
+        fleet: Path, tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    pytest.importorskip("pyarrow")
+    import os
+    import signal
+
+    from service.io.events_parquet import write_vehicle
+
+    ref = tmp_path / "ref"
+    assert main(["replay", "--manifest", str(fleet / "fleet.csv"), "--out", str(ref),
+                 "--jobs", "1", "--no-progress"]) == 0
+    vehicles = read_manifest(fleet / "fleet.csv")
+    ds = tmp_path / "killed"
+    killed: list[int] = []
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        pids = sorted(client.run(os.getpid).values())
+
+        def on_result(result: archive.VehicleResult) -> None:
+            write_vehicle(ds, result.vehicle, result.events, result.summary)
+            if not killed:  # the first vehicle is in: kill a worker while others run
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+
+        results = run_archive(vehicles, scheduler=client, on_result=on_result)
+    assert killed and all(r.error is None for r in results)
+    assert _dataset_events(ds) == _dataset_events(ref)

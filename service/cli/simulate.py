@@ -16,6 +16,7 @@ removed (one line says so): a partial log would read as a shorter, complete driv
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -147,7 +148,8 @@ def run_fleet(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     try:
         summary = simulate_fleet(args.out, vehicles, brakes, args.seed,
-                                 on_car=lambda n, total: progress.update(n, f"of {total}"))
+                                 on_car=lambda n, total: progress.update(n, f"of {total}"),
+                                 jobs=min(os.cpu_count() or 1, vehicles))
     except OSError as exc:
         raise OutputError(f"--out {args.out}: {exc.strerror or exc}") from None
     finally:

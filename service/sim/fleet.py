@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -129,50 +130,72 @@ class FleetSummary:
     simulated_s: float
 
 
-def simulate_fleet(out: Path, vehicles: int, brakes: int, seed: int,
-                   on_car: Callable[[int, int], None] | None = None) -> FleetSummary:
-    """Simulate the fleet into the directory ``out`` (module docstring)."""
+def _simulate_car(out: Path, network: RoadNetwork, car: FleetCar, index: int,
+                  brakes: int) -> tuple[int, float]:
+    """One car of the fleet into ``out``: (frames written, simulated s). Deterministic by the
+    car's own seed, whichever process runs it."""
     from service.io.can_log import open_log_writer
 
+    car_rng = np.random.default_rng(car.seed)
+    program = car_program(car, brakes, car_rng)
+    # Long enough for the brakes: about 300 m each (accelerate, cruise, brake).
+    route = network.route(car_rng, 400.0 * brakes + 2000.0)
+    config = SimulationConfig(vehicle=car_vehicle(car))
+    config = replace(config, t0=config.t0 + index * CAR_SPACING_S)
+    sim = Simulator(program, car.seed, config, route=route)
+    writer = open_log_writer(out / f"{car.name}.log")
+    received = [0]
+
+    def on_frame(msg: Any) -> None:
+        received[0] += 1
+        writer.on_message_received(msg)
+
+    try:
+        truth = sim.run(on_frame)
+    finally:
+        writer.stop()
+    (out / f"{car.name}.yaml").write_text(
+        "# A simulated fleet car (roadfriction simulate --scenario fleet).\n"
+        + yaml.safe_dump(car_config(car), sort_keys=False), encoding="utf-8")
+    doc = truth_document(program, car.seed, truth, config.t0, sim.sim_time_s)
+    doc["vehicle"] = car.name
+    doc["replay_config"] = f"{car.name}.yaml"
+    (out / f"{car.name}.truth.json").write_text(truth_text(doc), encoding="utf-8")
+    return received[0], sim.sim_time_s
+
+
+def simulate_fleet(out: Path, vehicles: int, brakes: int, seed: int,
+                   on_car: Callable[[int, int], None] | None = None,
+                   jobs: int = 1) -> FleetSummary:
+    """Simulate the fleet into the directory ``out`` (module docstring); ``jobs`` cars at a
+    time in worker processes (the files are the same for any ``jobs``)."""
     rng = np.random.default_rng([seed, 0xF1EE7])
     network = RoadNetwork.generate(rng)
     cars = fleet_cars(vehicles, rng)
     out.mkdir(parents=True, exist_ok=True)
-    rows = ["vehicle,log,config"]
     frames = 0
     simulated = 0.0
-    for i, car in enumerate(cars):
-        car_rng = np.random.default_rng(car.seed)
-        program = car_program(car, brakes, car_rng)
-        # Long enough for the brakes: about 300 m each (accelerate, cruise, brake).
-        route = network.route(car_rng, 400.0 * brakes + 2000.0)
-        config = SimulationConfig(vehicle=car_vehicle(car))
-        config = replace(config, t0=config.t0 + i * CAR_SPACING_S)
-        sim = Simulator(program, car.seed, config, route=route)
-        log = out / f"{car.name}.log"
-        writer = open_log_writer(log)
-        received: list[int] = [0]
-
-        def on_frame(msg: Any, writer: Any = writer, received: list[int] = received) -> None:
-            received[0] += 1
-            writer.on_message_received(msg)
-
-        try:
-            truth = sim.run(on_frame)
-        finally:
-            writer.stop()
-        frames += received[0]
-        simulated += sim.sim_time_s
-        (out / f"{car.name}.yaml").write_text(
-            "# A simulated fleet car (roadfriction simulate --scenario fleet).\n"
-            + yaml.safe_dump(car_config(car), sort_keys=False), encoding="utf-8")
-        doc = truth_document(program, car.seed, truth, config.t0, sim.sim_time_s)
-        doc["vehicle"] = car.name
-        doc["replay_config"] = f"{car.name}.yaml"
-        (out / f"{car.name}.truth.json").write_text(truth_text(doc), encoding="utf-8")
-        rows.append(f"{car.name},{log.name},{car.name}.yaml")
-        if on_car is not None:
-            on_car(i + 1, len(cars))
+    done = 0
+    if jobs <= 1:
+        for i, car in enumerate(cars):
+            n, secs = _simulate_car(out, network, car, i, brakes)
+            frames += n
+            simulated += secs
+            done += 1
+            if on_car is not None:
+                on_car(done, len(cars))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [pool.submit(_simulate_car, out, network, car, i, brakes)
+                       for i, car in enumerate(cars)]
+            for fut in as_completed(futures):
+                n, secs = fut.result()
+                frames += n
+                simulated += secs
+                done += 1
+                if on_car is not None:
+                    on_car(done, len(cars))
+    rows = ["vehicle,log,config"] + [f"{c.name},{c.name}.log,{c.name}.yaml" for c in cars]
     manifest = out / "fleet.csv"
     manifest.write_text("\n".join(rows) + "\n", encoding="utf-8")
     (out / "network.json").write_text(json.dumps(network.to_json(), indent=1) + "\n",
