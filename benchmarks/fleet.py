@@ -45,7 +45,7 @@ def _replay(manifest: Path, out: Path, jobs: int) -> float:
         shutil.rmtree(out)
     t0 = time.perf_counter()
     rc = cli(["replay", "--manifest", str(manifest), "--out", str(out), "--jobs", str(jobs),
-              "--no-progress", "--json"])
+              "--no-progress"])
     assert rc == 0, rc
     return time.perf_counter() - t0
 
@@ -130,10 +130,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                           if c.status(min_observations=MIN_OBS) == "unconfirmed")
         slip_rate = judged["slippery"][1] / judged["slippery"][0] if judged["slippery"][0] else 0
         dry_rate = judged["dry"][1] / judged["dry"][0] if judged["dry"][0] else 0
-        cmd = ("`.venv/bin/python benchmarks/fleet.py --vehicles {v} --brakes {b} "
-               "--map-vehicles {mv} --map-brakes {mb} --seed {s} --out docs/results`").format(
-            v=args.vehicles, b=args.brakes, mv=args.map_vehicles, mb=args.map_brakes,
-            s=args.seed)
+        cmd = (f"`.venv/bin/python benchmarks/fleet.py --vehicles {args.vehicles} --brakes {args.brakes} "
+               f"--map-vehicles {args.map_vehicles} --map-brakes {args.map_brakes} --seed {args.seed} --out docs/results`")
         lines = [
             "# Fleet scale: archive replay and the road-friction map",
             "",
@@ -171,7 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"(H3 resolution 9, cells of about 0.1 km²) gives {len(cells)} cells, "
             f"{unconfirmed} of them unconfirmed (fewer than {MIN_OBS} verdicts).",
             "",
-            f"Each confirmed cell is judged against the truth: the simulated brakes whose true "
+            "Each confirmed cell is judged against the truth: the simulated brakes whose true "
             "middle lies in it (slippery when most were on a lubricated road).",
             "",
             "| truth | confirmed cells | flagged slippery | share |",

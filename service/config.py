@@ -764,6 +764,58 @@ def _check_body_modes(vehicle: VehicleConfig, model: NormalForceConfig) -> None:
                 f"{MAX_BODY_DAMPING_RATIO:g} here)")
 
 
+class MqttTlsConfig(_Model):
+    """TLS to the broker: the CA that signed its certificate, and this vehicle's own
+    certificate and key (mutual TLS: per-vehicle credentials). Relative paths are relative to
+    the config file."""
+
+    ca_file: str
+    cert_file: str | None = None
+    key_file: str | None = None
+
+    @model_validator(mode="after")
+    def _pair(self) -> MqttTlsConfig:
+        if (self.cert_file is None) != (self.key_file is None):
+            raise ValueError("cert_file and key_file go together (a client certificate and "
+                             "its key)")
+        return self
+
+
+VehicleName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
+
+
+class MqttConfig(_Model):
+    """Live maneuver events to an MQTT broker (the ``fleet`` extra: paho-mqtt). The daemon
+    puts each vehicle event (and each change of the published class) on a bounded queue on
+    disk and a background thread publishes it, QoS 1, to ``topic``; an event leaves the queue
+    when the broker has acknowledged it, so a broker outage or a restart loses none. The CAN
+    loop never waits on the network."""
+
+    broker: Annotated[str, Field(min_length=1, max_length=253)]
+    """Host name or address of the broker."""
+    port: Annotated[int, Field(ge=1, le=65535)] | None = None
+    """Default 1883, or 8883 with ``tls``."""
+    vehicle: VehicleName
+    """This vehicle's name: the topic level and the events' ``vehicle``."""
+    client_id: Annotated[str, Field(min_length=1, max_length=128)] | None = None
+    """Default ``roadfriction-<vehicle>``."""
+    topic: Annotated[str, Field(min_length=1, max_length=256)] = "roadfriction/{vehicle}/events"
+    qos: Literal[0, 1, 2] = 1
+    tls: MqttTlsConfig | None = None
+    keepalive_s: Annotated[int, Field(ge=5, le=3600)] = 30
+    queue_dir: str = "/var/lib/roadfriction/mqtt-queue"
+    """Where events wait for the broker (one small file each)."""
+    queue_max_events: Annotated[int, Field(ge=10, le=1_000_000)] = 10_000
+    """At most this many wait (about 2 KB each: 20 MB at the default); beyond, the oldest are
+    dropped and counted."""
+
+    @model_validator(mode="after")
+    def _topic(self) -> MqttConfig:
+        if "+" in self.topic or "#" in self.topic:
+            raise ValueError(f"topic {self.topic!r}: a topic to publish to has no wildcards")
+        return self
+
+
 class Config(_Model):
     """The whole ``config.yaml``."""
 
@@ -771,3 +823,5 @@ class Config(_Model):
     estimator: EstimatorConfig = EstimatorConfig()
     can: CanConfig = CanConfig()
     files: FilesConfig = FilesConfig()
+    mqtt: MqttConfig | None = None
+    """Live events to an MQTT broker; ``null`` (default): none."""

@@ -29,7 +29,7 @@ import can
 
 from service.can.encoder import FrameContent
 from service.core.estimator import ManeuverRecord, SampleTrace, VehicleRecord
-from service.fleet.event_id import event_id
+from service.fleet.event_id import identify
 from service.fleet.position import PositionTrack
 from service.io.can_log import (
     NO_CHANNEL,
@@ -220,17 +220,8 @@ class Replayer:
 
     def _identified(self, obj: dict[str, Any], kind: str) -> dict[str, Any]:
         """``obj`` with its vehicle, log, stable id and position (module docstring)."""
-        t0, t1 = obj.get("t_start"), obj.get("t_end")
-        fix = None
         track = self.track if self.track is not None else self.processor.positions
-        if track is not None and t0 is not None and t1 is not None:
-            fix = track.at(0.5 * (float(t0) + float(t1)))
-        obj["vehicle"] = self.vehicle
-        obj["log"] = self._log
-        obj["event_id"] = event_id(self.vehicle, self._log, kind,
-                                   None if t0 is None else float(t0))
-        obj["position"] = None if fix is None else fix.to_json()
-        return obj
+        return identify(obj, self.vehicle, self._log, kind, track)
 
     def _on_trace(self, s: SampleTrace) -> None:
         if self.timeseries is not None:

@@ -52,6 +52,7 @@ EXIT_INTERRUPTED = EX_INTERRUPTED
 try:  # the command modules import python-can, cantools, numpy: a Ctrl-C may land here
     from service.cli import (
         check_config,
+        collect,
         demo,
         design_filter,
         estimate,
@@ -64,7 +65,7 @@ try:  # the command modules import python-can, cantools, numpy: a Ctrl-C may lan
 except KeyboardInterrupt:
     raise SystemExit(EXIT_INTERRUPTED) from None
 
-COMMANDS = (demo, run, monitor, replay, road_map, simulate, estimate, check_config,
+COMMANDS = (demo, run, monitor, replay, road_map, collect, simulate, estimate, check_config,
             design_filter)
 EXIT_BROKEN_PIPE = 141
 """stdout is a pipe nobody reads any more: 128 + SIGPIPE, as the shell reports ``cat``."""

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import errno
 import gc
+import importlib.util
 import logging
 import signal
 import threading
@@ -46,13 +47,17 @@ from typing import Any
 
 import can
 
+from service.can.encoder import FrameContent
 from service.config import Config
 from service.core.estimator import VehicleRecord
 from service.core.listeners import Listeners
 from service.daemon.bus import BusManager, BusState
+from service.daemon.mqtt_publisher import EventPublisher, vss_signals
 from service.daemon.notify import Notifier
 from service.errors import ConfigError, RoadFrictionError
+from service.fleet.event_id import identify
 from service.io.config_file import load_config
+from service.io.events_jsonl import vehicle_event_dict
 from service.io.state_file import LoadResult, LoadStatus, StateRefused, load_state, write_state
 from service.startup import Pipeline, build_pipeline
 
@@ -160,6 +165,9 @@ class Daemon:
         self.notifier = notifier or Notifier()
         self._bus_factory = bus_factory
         self.config = config if config is not None else load_config(config_path)
+        self.events = self._make_events(self.config)
+        """Live events to an MQTT broker (``mqtt:`` in the config), or ``None``."""
+        self._event_class: str | None = None
         self.pipeline = self._build(self.config)
         self.bus = self._make_bus(self.config, self.pipeline)
         self.stats = LoopStats()
@@ -192,7 +200,52 @@ class Daemon:
         pipe = build_pipeline(config, self.config_path, state_path=self.state_path_override,
                               own_state=True)
         pipe.processor.estimator.on_vehicle.add(self._on_vehicle)
+        if self.events is not None:
+            pipe.processor.on_publish.add(self._on_frame_content)
         return pipe
+
+    def _make_events(self, config: Config) -> EventPublisher | None:
+        """The MQTT publisher of ``config.mqtt`` (files relative to the config file)."""
+        m = config.mqtt
+        if m is None:
+            return None
+        where = str(self.config_path) if self.config_path is not None else "config"
+        base = self.config_path.parent if self.config_path is not None else Path.cwd()
+
+        def rel(p: str) -> Path:
+            q = Path(p)
+            return q if q.is_absolute() else base / q
+
+        if importlib.util.find_spec("paho") is None:
+            raise ConfigError([f"{where}: mqtt: needs the fleet extra (paho-mqtt): pip install "
+                               "'roadfriction[fleet]'"])
+        tls = None
+        if m.tls is not None:
+            files = (rel(m.tls.ca_file), None if m.tls.cert_file is None else rel(m.tls.cert_file),
+                     None if m.tls.key_file is None else rel(m.tls.key_file))
+            for key, f in zip(("ca_file", "cert_file", "key_file"), files, strict=True):
+                if f is not None and not f.is_file():
+                    raise ConfigError([f"{where}: mqtt.tls.{key}: {f}: no such file"])
+            tls = files
+        try:
+            return EventPublisher(m, rel(m.queue_dir), tls)
+        except (OSError, ValueError) as exc:  # ssl.SSLError is an OSError: a bad PEM file
+            raise ConfigError([f"{where}: mqtt: {exc}"]) from None
+
+    def _on_frame_content(self, frame: can.Message, content: FrameContent) -> None:
+        """A change of the published class goes out as an event too."""
+        name = content.friction_class.name.lower()
+        if name == self._event_class or self.events is None:
+            return
+        self._event_class = name
+        vehicle = self.config.mqtt.vehicle if self.config.mqtt is not None else "vehicle"
+        t = float(frame.timestamp)
+        self.events.submit(identify(
+            {"kind": "class_change", "t_start": t, "t_end": t, "friction_class": name,
+             "qualifier": content.qualifier.name, "friction_demand": content.demand,
+             "mu_lower_bound": content.mu_lower_bound},
+            vehicle, self.config.can.bus.channel, "class_change",
+            self.pipeline.processor.positions))
 
     def _build_for_reload(self) -> tuple[Config, Pipeline]:
         """On the reload thread: everything that may be slow (reading, parsing, taps), nothing
@@ -210,6 +263,14 @@ class Daemon:
 
     def _on_vehicle(self, record: VehicleRecord) -> None:
         est = record.estimate
+        if self.events is not None and self.config.mqtt is not None:
+            proc = self.pipeline.processor
+            now = proc.decoder.last_t
+            obj = vehicle_event_dict(record, proc.qualifier(est.t_end if now is None else now))
+            identify(obj, self.config.mqtt.vehicle, self.config.can.bus.channel,
+                     f"vehicle:{est.phase}", proc.positions)
+            obj["vss"] = vss_signals(obj)
+            self.events.submit(obj)
         if record.calibration_admitted:
             self._state_dirty = True
         if record.tyre_change:
@@ -255,6 +316,8 @@ class Daemon:
         # as the bus is there, and says so in STATUS=), not a failed start that systemd would
         # retry into its start limit.
         self.bus.open()
+        if self.events is not None:
+            self.events.start()
         _freeze_long_lived_objects()
         self.notifier.ready(self._status_text())
         log.info("ready: %s", self._status_text())
@@ -271,6 +334,8 @@ class Daemon:
         finally:
             self.notifier.stopping()
             self._save_state(force=True)
+            if self.events is not None:
+                self.events.stop()
             self.bus.close()
             log.info("stopped: %s", self._status_text())
             self.notifier.close()

@@ -12,6 +12,9 @@ probability of about 3·10⁻².
 from __future__ import annotations
 
 import hashlib
+from typing import Any
+
+from service.fleet.position import PositionTrack
 
 
 def event_id(vehicle: str, log: str, kind: str, t_start: float | None) -> str:
@@ -19,3 +22,19 @@ def event_id(vehicle: str, log: str, kind: str, t_start: float | None) -> str:
     start = "none" if t_start is None else f"{t_start:.6f}"
     key = "\x1f".join((vehicle, log, kind, start)).encode("utf-8")
     return hashlib.blake2b(key, digest_size=8).hexdigest()
+
+
+def identify(obj: dict[str, Any], vehicle: str, log: str, kind: str,
+             track: PositionTrack | None) -> dict[str, Any]:
+    """``obj`` (an event object) completed with ``vehicle``, ``log``, its ``event_id`` and its
+    ``position`` at the maneuver's middle (``None`` without a track or outside it); the one
+    rule of replay and of the daemon's live events."""
+    t0, t1 = obj.get("t_start"), obj.get("t_end")
+    fix = None
+    if track is not None and t0 is not None and t1 is not None:
+        fix = track.at(0.5 * (float(t0) + float(t1)))
+    obj["vehicle"] = vehicle
+    obj["log"] = log
+    obj["event_id"] = event_id(vehicle, log, kind, None if t0 is None else float(t0))
+    obj["position"] = None if fix is None else fix.to_json()
+    return obj

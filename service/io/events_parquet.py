@@ -4,6 +4,7 @@ Layout (Hive partitioning, as pyarrow, DuckDB, Spark and pandas read it)::
 
     DATASET/vehicle=<name>/archive.parquet    the events of the archive replay
     DATASET/vehicle=<name>/_summary.json      that vehicle's replay summary
+    DATASET/vehicle=<name>/live-*.parquet     events collected from MQTT (``collect``)
 
 Readers skip files whose names begin with ``_``. One fixed schema (:data:`SCHEMA`): the fields
 a fleet query needs as typed columns, and the whole event object as JSON in ``event``, so that
@@ -96,6 +97,33 @@ def write_vehicle(dataset: Path, vehicle: str, events: Sequence[dict[str, Any]],
         raise OutputError(f"--out {dataset}: cannot write {part} ({exc.strerror or exc})"
                           ) from None
     return part / ARCHIVE_FILE
+
+
+def append_events(dataset: Path, vehicle: str, events: Sequence[dict[str, Any]],
+                  name: str) -> Path:
+    """Add ``events`` to ``vehicle``'s partition as a new file ``name`` (``collect``: one file
+    per batch; the caller keeps ids unique across files)."""
+    pa, pq = _pa()
+    target = dataset / f"vehicle={vehicle}" / name
+    table = pa.Table.from_pylist([_row(e) for e in events], schema=schema())
+    try:
+        _replace(target, lambda p: pq.write_table(table, p))
+    except OSError as exc:
+        raise OutputError(f"--out {dataset}: cannot write {target} ({exc.strerror or exc})"
+                          ) from None
+    return target
+
+
+def read_event_ids(dataset: Path) -> set[str]:
+    """The ids already in the dataset (empty when there is none yet)."""
+    if not dataset.is_dir() or not any(dataset.glob("vehicle=*/*.parquet")):
+        return set()
+    _pa()
+    import pyarrow.dataset as ds
+
+    table = ds.dataset(dataset, format="parquet", partitioning="hive").to_table(
+        columns=["event_id"])
+    return {str(x) for x in table.column("event_id").to_pylist()}
 
 
 def read_events(dataset: Path) -> list[dict[str, Any]]:
