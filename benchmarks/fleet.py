@@ -130,8 +130,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                           if c.status(min_observations=MIN_OBS) == "unconfirmed")
         slip_rate = judged["slippery"][1] / judged["slippery"][0] if judged["slippery"][0] else 0
         dry_rate = judged["dry"][1] / judged["dry"][0] if judged["dry"][0] else 0
-        cmd = (f"`.venv/bin/python benchmarks/fleet.py --vehicles {args.vehicles} --brakes {args.brakes} "
-               f"--map-vehicles {args.map_vehicles} --map-brakes {args.map_brakes} --seed {args.seed} --out docs/results`")
+        cmd = (f"`.venv/bin/python benchmarks/fleet.py --vehicles {args.vehicles} "
+               f"--brakes {args.brakes} --map-vehicles {args.map_vehicles} "
+               f"--map-brakes {args.map_brakes} --seed {args.seed} --out docs/results`")
         lines = [
             "# Fleet scale: archive replay and the road-friction map",
             "",

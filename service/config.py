@@ -806,8 +806,9 @@ class MqttConfig(_Model):
     queue_dir: str = "/var/lib/roadfriction/mqtt-queue"
     """Where events wait for the broker (one small file each)."""
     queue_max_events: Annotated[int, Field(ge=10, le=1_000_000)] = 10_000
-    """At most this many wait (about 2 KB each: 20 MB at the default); beyond, the oldest are
-    dropped and counted."""
+    """At most this many wait; beyond, the oldest are dropped and counted. An event is about
+    1 KB of JSON in a file of its own (a 4 KiB block on most file systems): at most about
+    40 MiB at the default."""
 
     @model_validator(mode="after")
     def _topic(self) -> MqttConfig:

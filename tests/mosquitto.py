@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import os
+import pwd
 import shutil
 import socket
 import subprocess
@@ -31,8 +33,13 @@ class Broker:
         self.port = port or free_port()
         self.conf = directory / "mosquitto.conf"
         directory.mkdir(parents=True, exist_ok=True)
+        # Started as root, mosquitto drops to its own user, who cannot reach a test's private
+        # directory: it stays this user, so that it can write its persistence file (the
+        # sessions that keep QoS 1 messages across its restarts) and its log here.
+        user = pwd.getpwuid(os.getuid()).pw_name
         self.conf.write_text(
-            f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence true\n"
+            f"user {user}\nlistener {self.port} 127.0.0.1\nallow_anonymous true\n"
+            f"persistence true\n"
             f"persistence_location {directory}/\nautosave_interval 1\n"
             f"log_dest file {directory}/mosquitto.log\nmax_queued_messages 100000\n")
         self.proc: subprocess.Popen[bytes] | None = None

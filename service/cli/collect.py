@@ -163,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
 
     client.on_connect = on_connect
     client.on_subscribe = on_subscribe
-    client.reconnect_delay_set(min_delay=1, max_delay=10)
+    client.reconnect_delay_set(min_delay=1, max_delay=5)
     try:
         client.connect(host, port, keepalive=30)
     except ssl.SSLCertVerificationError as exc:

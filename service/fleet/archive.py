@@ -14,6 +14,7 @@ the mapped-ID filter), so its events are those of a sequential replay of the sam
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -118,13 +119,29 @@ def replay_vehicle(job: VehicleLogs) -> VehicleResult:
     return out
 
 
+def _log_bytes(job: VehicleLogs) -> int:
+    total = 0
+    for path in job.logs:
+        # A missing log counts 0 here: it fails fast in its task and reports there.
+        with contextlib.suppress(OSError):
+            total += Path(path).stat().st_size
+    return total
+
+
+def _largest_first(vehicles: Sequence[VehicleLogs]) -> list[VehicleLogs]:
+    """The vehicles in the order their tasks are started: the most log bytes first, so that
+    the last task to finish is a short one and no worker idles at the end (the longest-
+    processing-time rule; results are reported in the vehicles' order regardless)."""
+    return sorted(vehicles, key=lambda v: -_log_bytes(v))
+
+
 def _local(vehicles: Sequence[VehicleLogs], jobs: int) -> Iterator[VehicleResult]:
     if jobs <= 1 or len(vehicles) <= 1:
         for v in vehicles:
             yield replay_vehicle(v)
         return
     with ProcessPoolExecutor(max_workers=min(jobs, len(vehicles))) as pool:
-        futures = [pool.submit(replay_vehicle, v) for v in vehicles]
+        futures = [pool.submit(replay_vehicle, v) for v in _largest_first(vehicles)]
         for fut in as_completed(futures):
             yield fut.result()
 
@@ -148,7 +165,7 @@ def _dask(vehicles: Sequence[VehicleLogs], scheduler: Any) -> Iterator[VehicleRe
         client, owned = scheduler, False
     try:
         # pure=False: two runs are two computations (a log may have changed on disk).
-        futures = client.map(replay_vehicle, list(vehicles), pure=False)
+        futures = client.map(replay_vehicle, _largest_first(vehicles), pure=False)
         for fut in dask_completed(futures):
             yield fut.result()
     finally:

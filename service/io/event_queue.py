@@ -7,7 +7,7 @@ crash leaves every event either complete under its name or absent (a temporary f
 at the next start); a file whose content is not an event (a disk that lied) is removed and
 counted. An event leaves the queue only when :meth:`EventQueue.ack` says the broker has it.
 At most ``max_events`` wait; beyond, the oldest are dropped and counted (a car parked for
-weeks out of coverage must not fill its disk: ``queue_max_events`` × about 2 KB).
+weeks out of coverage must not fill its disk: ``queue_max_events`` files of about 1 KB).
 """
 
 from __future__ import annotations
