@@ -64,11 +64,9 @@ def main() -> int:
                         guarded(step, msg)
                     times[name].append((time.perf_counter() - t0) / len(frames) * 1e6)
                     if daemon.events is not None:
-                        deadline = time.monotonic() + 10
-                        while len(daemon.events.queue) and time.monotonic() < deadline:
-                            time.sleep(0.05)
+                        daemon.events.stop_timeout_s = 10.0
                         daemon.events.stop()
-                        acked += daemon.events.published
+                        acked += daemon.events.published or 0
                     daemon.bus.close()
         finally:
             broker.stop()

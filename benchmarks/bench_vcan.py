@@ -81,7 +81,9 @@ STATS_WRAPPER = (
     "from service.daemon.journal import configure_logging\nconfigure_logging()\n"
     "d = Daemon(Path(sys.argv[1])); d.install_signal_handlers(); rc = d.run()\n"
     "s = d.pipeline.processor.stats\n"
-    "print(f'@@STATS frames={s.frames} spontaneous={s.spontaneous} resyncs={s.resyncs}',"
+    "ev = '' if d.events is None else f' mqtt_published={d.events.published} mqtt_waiting='"
+    "f'{d.events.waiting}'\n"
+    "print(f'@@STATS frames={s.frames} spontaneous={s.spontaneous} resyncs={s.resyncs}{ev}',"
     " file=sys.stderr)\nsys.exit(rc)\n"
 )
 WRAPPER = (
@@ -523,6 +525,53 @@ def alternate(raw: RawSender, n: int, first: int, second: int) -> tuple[float, f
     return t0, time.time()
 
 
+def measure_mqtt(tmp: Path, ch: str, nice: list[str], n_idle: int, n_load: int,
+                 measure: Callable[..., tuple[list[float], Usage]], burst: int, gap: float,
+                 ids: list[str], rate: float, off_idle: list[float], off_load: list[float]
+                 ) -> list[tuple[str, str, str]]:
+    """The latency phase again with a daemon that publishes its events over MQTT (a Mosquitto
+    from the host's Debian package, on loopback in the VM), against the phase without."""
+    sys.path.insert(0, str(REPO / "tests"))
+    from mosquitto import MOSQUITTO, Broker
+
+    if MOSQUITTO is None:
+        return [("mqtt", "latency with MQTT on", "not measured: mosquitto not installed")]
+    broker = Broker(tmp / "broker")
+    broker.start()
+    cfg = tmp / "config-mqtt.yaml"
+    cfg.write_text(write_config(tmp, ch).read_text() + f"mqtt:\n  broker: 127.0.0.1\n  port: "
+                   f"{broker.port}\n  vehicle: bench\n  queue_dir: {tmp / 'queue'}\n")
+    try:
+        d = start_daemon([*nice, PY, "-c", STATS_WRAPPER, str(cfg)], cfg, tmp, "mqtt")
+        time.sleep(2.0)  # connected, the drive's wheel feed flowing
+        log(f"latency with MQTT on: {n_idle} pairs idle, {n_load} under load")
+        lat_idle, use_idle = measure(d.proc.pid, n_idle, CAN_ERR_FLAG | CAN_ERR_BUSOFF,
+                                     CAN_ERR_FLAG | CAN_ERR_RESTARTED,
+                                     {CAN_ERR_BUSOFF, CAN_ERR_RESTARTED}, daemon_answer)
+        with filler(ch, rate, ids, burst, gap):
+            time.sleep(0.5)
+            lat_load, use_load = measure(d.proc.pid, n_load, CAN_ERR_FLAG | CAN_ERR_BUSOFF,
+                                         CAN_ERR_FLAG | CAN_ERR_RESTARTED,
+                                         {CAN_ERR_BUSOFF, CAN_ERR_RESTARTED}, daemon_answer)
+        time.sleep(2.0)  # the last events acknowledged
+        rc = stop_daemon(d)
+    finally:
+        broker.stop()
+    stats = re.search(r"@@STATS (.*)", "".join(d.stderr))
+
+    def row(name: str, on: list[float], off: list[float], use: Usage) -> tuple[str, str, str]:
+        if not on or not off:
+            return ("mqtt", name, "no samples")
+        return ("mqtt", name, f"p50 {pct(on, 50) * 1000:.2f} ms, p99 {pct(on, 99) * 1000:.2f} "
+                f"ms ({len(on)} samples; MQTT off: p50 {pct(off, 50) * 1000:.2f}, p99 "
+                f"{pct(off, 99) * 1000:.2f} ms; on/off p50 {pct(on, 50) / pct(off, 50):.2f}×, "
+                f"p99 {pct(on, 99) / pct(off, 99):.2f}×); {use}")
+    return [row("daemon, MQTT on: error frame → RoadFriction (idle bus)", lat_idle, off_idle,
+                use_idle),
+            row("daemon, MQTT on, filler load", lat_load, off_load, use_load),
+            ("mqtt", f"MQTT daemon's publishing (exit {rc})", stats[1] if stats else "n/a")]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="load phase length (60)")
@@ -534,6 +583,10 @@ def main() -> int:
     ap.add_argument("--filler-ids", default="1A0,2F0,555,7A0",
                     help="unmapped standard IDs for cangen (one process each)")
     ap.add_argument("--skip-startup", action="store_true")
+    ap.add_argument("--mqtt", action="store_true",
+                    help="also measure the latency with live MQTT events on: a second daemon "
+                    "with an mqtt: section publishing to a Mosquitto on loopback (every "
+                    "bus-off/restarted pair is two class changes, two events)")
     ap.add_argument("--nice", type=int, default=-10,
                     help="the daemon's nice value in the load and latency phases (the unit's)")
     args = ap.parse_args()
@@ -731,6 +784,10 @@ def main() -> int:
         echo_load, eu_load = measure(echo.pid, n_load, ECHO_IN, ECHO_IN, {ECHO_IN}, echo_answer)
     echo.terminate()
     echo.wait()
+    mqtt_rows: list[tuple[str, str, str]] = []
+    if args.mqtt:
+        mqtt_rows = measure_mqtt(tmp, ch, nice, n_idle, n_load, measure, burst, gap, ids,
+                                 args.rate, lat_idle, lat_load)
     feeder.close()
     raw.close()
     monitor.close()
@@ -756,6 +813,7 @@ def main() -> int:
          + f" (spontaneous expected: {2 * (n_idle + n_load)} from the error frames + class "
          "changes of the drive; resyncs: grid re-starts, 0 without clock jumps)"),
     ]
+    rows += mqtt_rows
     if lat_idle and echo_idle:
         rows.append(("latency", "daemon p99 / echo p99 (idle; target p99 ≤ 2 ms)",
                      f"{pct(lat_idle, 99) / pct(echo_idle, 99):.2f}×"))

@@ -183,6 +183,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             "",
             "![the map: H3 cells coloured by status over the verdicts](fleet_map.png)",
             "",
+            "## Live events",
+            "",
+            "The broker outages (60 s on the host, the daemon itself on vcan in the test VM), "
+            "the SIGKILL and restart, the queue's disk use and the cost on the car (frame path "
+            "and vcan latency with MQTT on and off) are measured apart: "
+            "[fleet_live.md](fleet_live.md).",
+            "",
         ]
         page = "\n".join(lines)
         print(page)

@@ -5,7 +5,9 @@ always gives the same filter taps and the same calibration.
 
 from __future__ import annotations
 
+import importlib.util
 import logging
+import ssl
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -153,6 +155,60 @@ class PipelineCheck:
     """``"cache"``, ``"package"``, or ``"none"``: not found, designed at the first start."""
     state_path: Path
     warnings: tuple[str, ...]
+    mqtt: MqttFiles | None = None
+    """The ``mqtt:`` section's files, resolved and checked (``None``: no live events)."""
+
+
+@dataclass(frozen=True)
+class MqttFiles:
+    """The files of the ``mqtt:`` section, relative paths resolved against the config file's
+    directory: the event queue's directory and the TLS files (CA, client certificate, key)."""
+
+    queue_dir: Path
+    tls: tuple[Path, Path | None, Path | None] | None
+
+
+def check_mqtt(config: Config, config_path: Path | None = None) -> MqttFiles | None:
+    """What the daemon's ``mqtt:`` section needs before it starts: the ``fleet`` extra, and TLS
+    files that exist and load (a CA that is not a PEM certificate, a certificate and key that do
+    not belong together). Reaching the broker is not checked: at run time an unreachable
+    broker, or one whose certificate the CA does not vouch for, is retried while events wait
+    on disk, and the journal says why.
+
+    Raises:
+        ConfigError: one line per problem, naming the ``mqtt.tls`` field and the file.
+    """
+    m = config.mqtt
+    if m is None:
+        return None
+    where = str(config_path) if config_path is not None else "config"
+    if importlib.util.find_spec("paho") is None:
+        raise ConfigError([f"{where}: mqtt: needs the fleet extra (paho-mqtt): pip install "
+                           "'roadfriction[fleet]'"])
+    tls = None
+    if m.tls is not None:
+        ca = resolve_path(config_path, m.tls.ca_file)
+        cert = None if m.tls.cert_file is None else resolve_path(config_path, m.tls.cert_file)
+        key = None if m.tls.key_file is None else resolve_path(config_path, m.tls.key_file)
+        problems = [f"{where}: mqtt.tls.{name}: {f}: no such file"
+                    for name, f in (("ca_file", ca), ("cert_file", cert), ("key_file", key))
+                    if f is not None and not f.is_file()]
+        if problems:
+            raise ConfigError(problems)
+        context = ssl.create_default_context(ssl.Purpose.SERVER_AUTH)
+        try:
+            context.load_verify_locations(cafile=str(ca))
+        except (ssl.SSLError, OSError, ValueError) as exc:
+            raise ConfigError([f"{where}: mqtt.tls.ca_file: {ca}: not a PEM certificate "
+                               f"({exc})"]) from None
+        if cert is not None:
+            try:
+                context.load_cert_chain(str(cert), None if key is None else str(key))
+            except (ssl.SSLError, OSError, ValueError) as exc:
+                raise ConfigError([f"{where}: mqtt.tls.cert_file/key_file: {cert}, {key}: not a "
+                                   f"PEM certificate and its private key ({exc})"]) from None
+        tls = (ca, cert, key)
+    return MqttFiles(resolve_path(config_path, m.queue_dir), tls)
 
 
 def check_pipeline(
@@ -182,4 +238,4 @@ def check_pipeline(
         FrameProcessor(FrictionEstimator(config.estimator, design.taps), mapping, output,
                        fault_hold_s=config.can.fault_hold_s)
     warnings = tuple(w for w in (mapping.database.warning, output.database.warning) if w)
-    return PipelineCheck(mapping, output, source, path, warnings)
+    return PipelineCheck(mapping, output, source, path, warnings, check_mqtt(config, config_path))

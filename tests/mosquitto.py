@@ -9,6 +9,7 @@ import shutil
 import socket
 import subprocess
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -23,10 +24,46 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+@dataclass(frozen=True)
+class TlsFiles:
+    """A test CA, a server certificate it signed for 127.0.0.1, and a client certificate."""
+
+    ca: Path
+    server_cert: Path
+    server_key: Path
+    client_cert: Path
+    client_key: Path
+
+
+def make_tls(directory: Path) -> TlsFiles:
+    """A CA and the certificates it signs, made with the ``openssl`` command (skips without
+    it). The server's certificate names 127.0.0.1 (subjectAltName), as clients verify it."""
+    openssl = shutil.which("openssl")
+    if openssl is None:
+        pytest.skip("openssl is not installed")
+    directory.mkdir(parents=True, exist_ok=True)
+
+    def run(*args: str) -> None:
+        subprocess.run([openssl, *args], check=True, capture_output=True, cwd=directory)
+
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj",
+        "/CN=roadfriction test CA", "-keyout", "ca.key", "-out", "ca.pem")
+    for name, extra in (("server", "subjectAltName=IP:127.0.0.1"),
+                        ("client", "extendedKeyUsage=clientAuth")):
+        run("req", "-newkey", "rsa:2048", "-nodes", "-subj", f"/CN={name}", "-keyout",
+            f"{name}.key", "-out", f"{name}.csr")
+        (directory / f"{name}.ext").write_text(extra + "\n")
+        run("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+            "-CAcreateserial", "-days", "2", "-extfile", f"{name}.ext", "-out", f"{name}.pem")
+    return TlsFiles(directory / "ca.pem", directory / "server.pem", directory / "server.key",
+                    directory / "client.pem", directory / "client.key")
+
+
 class Broker:
     """Mosquitto with persistence in ``directory`` (QoS 1 sessions survive its restarts)."""
 
-    def __init__(self, directory: Path, port: int | None = None) -> None:
+    def __init__(self, directory: Path, port: int | None = None,
+                 tls: TlsFiles | None = None) -> None:
         if MOSQUITTO is None:
             pytest.skip("mosquitto is not installed (apt-get install mosquitto)")
         self.directory = directory
@@ -39,6 +76,9 @@ class Broker:
         user = pwd.getpwuid(os.getuid()).pw_name
         self.conf.write_text(
             f"user {user}\nlistener {self.port} 127.0.0.1\nallow_anonymous true\n"
+            + ("" if tls is None else f"cafile {tls.ca}\ncertfile {tls.server_cert}\n"
+                                      f"keyfile {tls.server_key}\n")
+            +
             f"persistence true\n"
             f"persistence_location {directory}/\nautosave_interval 1\n"
             f"log_dest file {directory}/mosquitto.log\nmax_queued_messages 100000\n")

@@ -201,15 +201,21 @@ OUTPUTS: dict[str, tuple[list[str], str]] = {
                                "--state"], "json"),
     "design-filter --plot": (_design("--plot"), "png"),
     "design-filter --save": (_design("--save"), "json"),
+    "replay --out": (["replay", "--manifest", "{tmp}/fleet.csv", "--no-progress", "--out"], "/"),
+    "map --out": (["map", "{tmp}/events.jsonl", "--out"], "/"),
+    "collect --out": (["collect", "--broker", "127.0.0.1:1", "--out"], "/"),
 }
 """Every option that names a file a command writes, with the arguments before it and the
-suffix its file takes."""
+suffix its file takes ("/": a directory the command fills, an events dataset or a map)."""
 
 NOT_OUTPUTS = {
     "help", "version", "verbose", "command", "scenario", "maneuvers", "seed", "speed",
     "config", "logs", "realtime", "state", "channel", "no_filter", "truth", "json",
     "no_progress", "file", "reset_state", "duration", "samples", "factory", "length", "d2",
     "sigma2", "delay", "from_log", "d2_window", "d2_quantile", "tire", "every",
+    # the fleet: inputs (a manifest, a GNSS track, events, TLS files) and settings
+    "vehicle", "track", "manifest", "jobs", "scheduler", "vehicles", "events", "resolution",
+    "min_observations", "broker", "topic", "client_id", "tls_ca", "tls_cert", "tls_key", "count",
 }
 """Every other option of every command (inputs and settings; ``simulate --truth`` is an output,
 ``replay --truth`` an input)."""
@@ -245,6 +251,11 @@ def test_every_option_is_an_output_tested_below_or_not_an_output() -> None:
 
 def _output_argv(option: str, target: Path, tmp_path: Path) -> list[str]:
     before, _suffix = OUTPUTS[option]
+    if "{tmp}/fleet.csv" in before:  # a manifest of one vehicle
+        (tmp_path / "fleet.csv").write_text(f"vehicle,log,config\ncar,{DRIVE},"
+                                            f"{REPO / 'config.yaml'}\n")
+    if "{tmp}/events.jsonl" in before:
+        (tmp_path / "events.jsonl").write_text("")
     return [a.replace("{tmp}", str(tmp_path)) for a in before] + [str(target)]
 
 
@@ -257,8 +268,13 @@ def test_every_output_that_cannot_be_written_is_73_in_one_line(
     DIR``, ``simulate --out`` on a full disk and ``design-filter --save``/``--plot`` failed
     otherwise)."""
     suffix = OUTPUTS[option][1]
-    name = f"out.{suffix}" if suffix else "report"
-    if where == "missing directory" and option == "replay --report":
+    name = f"out.{suffix}" if suffix not in ("", "/") else "report"
+    if suffix == "/":  # a directory output: its missing parents are made, a file is no parent
+        if where != "missing directory":
+            pytest.skip("a directory output: an existing one is filled, its disk is the files'")
+        (tmp_path / "a-file").write_text("x")
+        target = tmp_path / "a-file" / "dataset"
+    elif where == "missing directory" and option == "replay --report":
         (tmp_path / "a-file").write_text("x")  # a report creates its missing parents, but
         target = tmp_path / "a-file" / name     # not under a file
     elif where == "missing directory":
@@ -361,7 +377,8 @@ def test_ctrl_c_while_reading_an_input(tmp_path: Path, name: str) -> None:
     suffix = next(a for a in args if a.startswith("{fifo}")).removeprefix("{fifo}")
     fifo = tmp_path / f"input{suffix}"
     os.mkfifo(fifo)
-    proc = _spawn([a.replace("{fifo}" + suffix, str(fifo)) for a in args])
+    proc = _spawn([a.replace("{fifo}" + suffix, str(fifo)).replace("{tmp}", str(tmp_path))
+                   for a in args])
     check = _reader_on(fifo)
     try:
         _wait_for(check, proc, "the input opened")
@@ -435,10 +452,22 @@ def test_ctrl_c_stops_the_daemon_with_130(tmp_path: Path) -> None:
         assert "stopped:" in err and state.is_file()
 
 
+def test_map_refuses_a_fifo_at_once(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                    ) -> None:
+    """``map`` reads bounded regular files only: a FIFO as EVENTS is one line and 65 at once,
+    so there is nothing for Ctrl-C to interrupt."""
+    fifo = tmp_path / "events.jsonl"
+    os.mkfifo(fifo)
+    assert main(["map", str(fifo), "--out", str(tmp_path / "m")]) == 65
+    assert "is a FIFO, not a regular file" in one_line(capsys.readouterr().err, fifo)
+
+
 def test_every_command_has_a_ctrl_c_test() -> None:
     """The SIGINT tests above cover every command (``monitor``'s is
-    ``tests/test_monitor.py::test_monitor_exits_130_quietly_on_ctrl_c``)."""
-    covered = {*FIFO_COMMANDS, "demo", "simulate", "run", "monitor", "check-config"}
+    ``tests/test_monitor.py::test_monitor_exits_130_quietly_on_ctrl_c``, ``collect``'s
+    ``tests/test_mqtt.py::test_collect_ctrl_c_writes_what_it_has_and_exits_130``)."""
+    covered = {*FIFO_COMMANDS, "demo", "simulate", "run", "monitor", "check-config", "collect",
+               "map"}  # map: a FIFO is refused at once (below), a dataset is files
     assert covered == set(_subparsers(build_parser()))
 
 
@@ -700,4 +729,6 @@ def test_simulate_help_names_every_program() -> None:
     from service.cli.simulate import SCENARIO_NAMES
     from service.sim.scenario import SCENARIOS
 
-    assert tuple(sorted(SCENARIOS)) == SCENARIO_NAMES
+    # ``fleet`` is many cars' programs over a road network (service/sim/fleet.py), not one
+    # program of SCENARIOS.
+    assert tuple(sorted([*SCENARIOS, "fleet"])) == SCENARIO_NAMES

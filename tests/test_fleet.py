@@ -5,7 +5,12 @@ cluster (distributed.LocalCluster with worker processes), against sequential rep
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
 import shutil
+import subprocess
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -79,6 +84,11 @@ def test_event_ids_are_stable_and_distinguish_vehicle_log_kind_and_start() -> No
               event_id("car-a", "drive.log", "wheel:FL", 12.5),
               event_id("car-a", "drive.log", "vehicle:braking", 12.500001)}
     assert a not in others and len(others) == 4 and len(a) == 16
+    # A file name that is not UTF-8 (os.fsdecode of b"\xff.log") has an id, its bytes' own.
+    odd = os.fsdecode(b"\xff.log")
+    assert event_id("car-a", odd, "vehicle:braking", 12.5) == event_id(
+        "car-a", odd, "vehicle:braking", 12.5) != event_id("car-a", os.fsdecode(b"\xfe.log"),
+                                                            "vehicle:braking", 12.5)
 
 
 def test_rav4_events_carry_their_gnss_position_and_ids_that_repeat(tmp_path: Path) -> None:
@@ -172,9 +182,22 @@ def test_archive_events_equal_sequential_replays_for_every_runner(fleet: Path,
     assert _dataset_events(tmp_path / "ds1") == expected
 
 
-def test_archive_on_a_dask_cluster_of_worker_processes(fleet: Path, tmp_path: Path) -> None:
-    distributed = pytest.importorskip("distributed")
-    pytest.importorskip("pyarrow")
+def in_fresh_process(target: Callable[..., None], *args: object) -> None:
+    """Run ``target(*args)`` in a new interpreter and fail if it fails (its traceback is in
+    the captured stderr). A Dask client leaves its IO-loop threads running in the process for
+    good, and the tests that fork (``test_state_crash.py``) need a process with one thread."""
+    proc = multiprocessing.get_context("spawn").Process(target=target, args=args)
+    proc.start()
+    proc.join(600)
+    if proc.exitcode is None:
+        proc.kill()
+        proc.join()
+    assert proc.exitcode == 0, f"{target.__name__} failed in its process: exit {proc.exitcode}"
+
+
+def _archive_on_a_local_cluster(fleet: Path, tmp_path: Path) -> None:
+    import distributed
+
     ref = tmp_path / "ref"
     assert main(["replay", "--manifest", str(fleet / "fleet.csv"), "--out", str(ref),
                  "--jobs", "1", "--no-progress"]) == 0
@@ -184,6 +207,12 @@ def test_archive_on_a_dask_cluster_of_worker_processes(fleet: Path, tmp_path: Pa
         assert main(["replay", "--manifest", str(fleet / "fleet.csv"), "--out", str(ds),
                      "--scheduler", cluster.scheduler_address, "--no-progress"]) == 0
     assert _dataset_events(ds) == _dataset_events(ref)
+
+
+def test_archive_on_a_dask_cluster_of_worker_processes(fleet: Path, tmp_path: Path) -> None:
+    pytest.importorskip("distributed")
+    pytest.importorskip("pyarrow")
+    in_fresh_process(_archive_on_a_local_cluster, fleet, tmp_path)
 
 
 def test_a_bad_log_stops_its_vehicle_only(fleet: Path, tmp_path: Path,
@@ -227,16 +256,18 @@ def test_a_bad_manifest_is_one_located_line(fleet: Path, tmp_path: Path, body: s
                  "--no-progress"]) == code
 
 
-def test_an_unreachable_scheduler_is_exit_69(fleet: Path, tmp_path: Path,
-                                              monkeypatch: pytest.MonkeyPatch,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
+def test_an_unreachable_scheduler_is_exit_69(fleet: Path, tmp_path: Path) -> None:
     pytest.importorskip("distributed")
     pytest.importorskip("pyarrow")
-    monkeypatch.setattr(archive, "SCHEDULER_TIMEOUT_S", 1.0)
-    assert main(["replay", "--manifest", str(fleet / "fleet.csv"), "--out", str(tmp_path / "d"),
-                 "--scheduler", "tcp://127.0.0.1:9", "--no-progress"]) == 69
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "no Dask scheduler reachable" in err[0]
+    # The command itself, in its own process (the client's IO loop outlives a failed connect).
+    proc = subprocess.run(
+        [sys.executable, "-m", "service", "replay", "--manifest", str(fleet / "fleet.csv"),
+         "--out", str(tmp_path / "d"), "--scheduler", "tcp://127.0.0.1:9", "--no-progress"],
+        capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert proc.returncode == 69, proc.stderr
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1 and "no Dask scheduler reachable" in err[0], err
+    assert f"{archive.SCHEDULER_TIMEOUT_S:.0f} s" in err[0]
 
 
 @pytest.mark.parametrize("args", [
@@ -351,12 +382,10 @@ def test_the_position_role_is_checked_against_the_dbc(tmp_path: Path) -> None:
     assert "can.position.longitude" in text and "NoSuchSignal" in text
 
 
-def test_a_dask_worker_killed_mid_archive_loses_and_duplicates_nothing(
-        fleet: Path, tmp_path: Path) -> None:
-    distributed = pytest.importorskip("distributed")
-    pytest.importorskip("pyarrow")
-    import os
+def _kill_a_worker_mid_archive(fleet: Path, tmp_path: Path) -> None:
     import signal
+
+    import distributed
 
     from service.io.events_parquet import write_vehicle
 
@@ -380,3 +409,10 @@ def test_a_dask_worker_killed_mid_archive_loses_and_duplicates_nothing(
         results = run_archive(vehicles, scheduler=client, on_result=on_result)
     assert killed and all(r.error is None for r in results)
     assert _dataset_events(ds) == _dataset_events(ref)
+
+
+def test_a_dask_worker_killed_mid_archive_loses_and_duplicates_nothing(
+        fleet: Path, tmp_path: Path) -> None:
+    pytest.importorskip("distributed")
+    pytest.importorskip("pyarrow")
+    in_fresh_process(_kill_a_worker_mid_archive, fleet, tmp_path)

@@ -50,8 +50,14 @@ def _replay(capsys: pytest.CaptureFixture[str], *args: str | Path
     return _cli(capsys, "replay", *args, "--config", CONFIG, "--no-progress")
 
 
+LOG_PROVENANCE = ("log", "event_id")
+"""Event fields that name the log file read (its name differs from the clean run's)."""
+
+
 def _events(path: Path) -> list[dict[str, object]]:
-    return [json.loads(line) for line in path.read_text().splitlines()]
+    """The events of a replay, without the fields that name its log."""
+    return [{k: v for k, v in json.loads(line).items() if k not in LOG_PROVENANCE}
+            for line in path.read_text().splitlines()]
 
 
 def _one_line_naming(err: list[str], path: Path | str) -> str:

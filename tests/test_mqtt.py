@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from mosquitto import Broker, free_port
+from mosquitto import Broker, free_port, make_tls
 
 from conftest import REPO
 from service.cli import main
@@ -124,6 +124,102 @@ def test_collect_refuses_an_unreachable_broker_and_an_untrusted_certificate(
     assert len(err) == 1 and "not usable PEM" in err[0]
 
 
+def test_tls_a_broker_certificate_the_ca_does_not_vouch_for(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Mutual TLS to a real broker: the right CA and client certificate connect (collect and
+    the daemon's publisher); another CA gets collect's one line and 69, and the daemon's
+    publisher keeps the event on disk instead of failing."""
+    from service.config import MqttConfig
+    from service.daemon.mqtt_publisher import EventPublisher
+
+    tls = make_tls(tmp_path / "pki")
+    other = make_tls(tmp_path / "other")
+    broker = Broker(tmp_path / "broker", tls=tls)
+    broker.start()
+    try:
+        common = ["collect", "--broker", f"127.0.0.1:{broker.port}", "--out",
+                  str(tmp_path / "d"), "--duration", "1", "--tls-cert", str(tls.client_cert),
+                  "--tls-key", str(tls.client_key)]
+        assert main([*common, "--tls-ca", str(tls.ca)]) == 0
+        capsys.readouterr()
+        assert main([*common, "--tls-ca", str(other.ca)]) == 69
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "certificate" in err[0], err
+
+        cfg = MqttConfig(broker="127.0.0.1", port=broker.port, vehicle="car-3")
+        for ca, queue, expect in ((other.ca, tmp_path / "q1", 0), (tls.ca, tmp_path / "q2", 1)):
+            pub = EventPublisher(cfg, queue, (ca, tls.client_cert, tls.client_key))
+            pub.start()
+            pub.submit({"t_start": 1.0, "event_id": "00000000000000aa"})
+            deadline = time.monotonic() + (3.0 if expect == 0 else 20.0)
+            while time.monotonic() < deadline and pub.published < 1:
+                time.sleep(0.05)
+            pub.stop()
+            assert pub.published == expect
+            assert len(EventQueue(queue, 10)) == 1 - expect  # untrusted: still waiting on disk
+    finally:
+        broker.stop()
+
+
+def test_check_config_checks_the_mqtt_tls_files(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The daemon's TLS files are checked where the daemon would refuse them: check-config
+    says which field and file, exit 78; good files are reported with the broker and queue."""
+    from conftest import daemon_config_file
+
+    tls = make_tls(tmp_path / "pki")
+    garbage = tmp_path / "garbage.pem"
+    garbage.write_text("-----BEGIN CERTIFICATE-----\nnot base64\n-----END CERTIFICATE-----\n")
+    base = daemon_config_file(tmp_path).read_text()
+
+    def check(ca: Path, cert: Path, key: Path) -> tuple[int, str]:
+        path = tmp_path / "rf.yaml"
+        path.write_text(base + f"\nmqtt:\n  broker: fleet.example\n  vehicle: car-3\n"
+                        f"  queue_dir: q\n  tls: {{ca_file: {ca}, cert_file: {cert}, "
+                        f"key_file: {key}}}\n")
+        rc = main(["check-config", str(path)])
+        out = capsys.readouterr()
+        return rc, out.out + out.err
+
+    rc, text = check(tls.ca, tls.client_cert, tls.client_key)
+    assert rc == 0, text
+    assert (f"# live events: mqtts://fleet.example:8883 topic roadfriction/car-3/events, "
+            f"queued in {tmp_path / 'q'}") in text
+    rc, text = check(tmp_path / "missing.pem", tls.client_cert, tls.client_key)
+    assert rc == 78 and "mqtt.tls.ca_file" in text and "no such file" in text
+    rc, text = check(garbage, tls.client_cert, tls.client_key)
+    assert rc == 78 and "mqtt.tls.ca_file" in text and "not a PEM certificate" in text
+    rc, text = check(tls.ca, tls.client_cert, tls.server_key)  # a key of another certificate
+    assert rc == 78 and "mqtt.tls.cert_file/key_file" in text
+
+
+def test_collect_ctrl_c_writes_what_it_has_and_exits_130(tmp_path: Path) -> None:
+    """Ctrl-C in a terminal: the batch in hand is written, the summary printed, exit 130 and
+    nothing on stderr (as every command)."""
+    broker = Broker(tmp_path / "broker")
+    broker.start()
+    try:
+        collector = subprocess.Popen(
+            [sys.executable, "-m", "service", "collect", "--broker", f"127.0.0.1:{broker.port}",
+             "--out", str(tmp_path / "d"), "--duration", "120"],
+            env=dict(os.environ, PYTHONPATH=str(REPO)), stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        assert collector.stdout is not None
+        assert collector.stdout.readline().startswith("collect: subscribed")
+        sender = _sender(tmp_path / "q", broker.port, 0, 3, "--exit-when-empty")
+        assert sender.wait(60) == 0
+        time.sleep(1.0)
+        collector.send_signal(signal.SIGINT)
+        out, err = collector.communicate(timeout=30)
+    finally:
+        broker.stop()
+    assert collector.returncode == 130, err
+    assert err == ""
+    assert "collected 3 new event(s)" in out
+    assert len(_dataset(tmp_path / "d")) == 3
+
+
 def test_a_daemon_config_with_mqtt_is_checked(tmp_path: Path) -> None:
     from service.config import Config
 
@@ -180,11 +276,10 @@ def test_the_daemon_publishes_each_vehicle_event_and_class_change(tmp_path: Path
         daemon.events.start()
         for msg in drive:
             daemon._guarded(daemon.pipeline.processor.process, msg)
-        deadline = time.monotonic() + 20
-        while (len(daemon.events.queue) or not daemon.events._inbox.empty()) and \
-                time.monotonic() < deadline:
-            time.sleep(0.1)
+        daemon.events.stop_timeout_s = 20.0  # the event process's start included
         daemon.events.stop()
+        assert daemon.events.published is not None and daemon.events.published > 0
+        assert daemon.events.waiting == 0
         time.sleep(2.0)  # the collector's batch
     finally:
         daemon.bus.close()

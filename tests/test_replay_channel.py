@@ -58,6 +58,12 @@ def _warnings(err: str) -> list[str]:
     return [line for line in err.splitlines() if "warning" in line]
 
 
+def _event_list(text: str) -> list[dict[str, object]]:
+    """Events of a replay without the fields that name its log (``log``, ``event_id``)."""
+    return [{k: v for k, v in json.loads(line).items() if k not in ("log", "event_id")}
+            for line in text.splitlines()]
+
+
 def _accounted(s: dict[str, object]) -> int:
     """Every frame read, by what became of it."""
     dropped = s["dropped"]
@@ -136,8 +142,8 @@ def test_channel_selects_one_bus_exactly(tmp_path: Path, capsys: pytest.CaptureF
         # The published frames name can0 whatever the input channel: the output's channel.
         assert frame == frame_ref
         assert float(t[1:-1]) == pytest.approx(float(t_ref[1:-1]) + shift, abs=1e-6)
-    events = [json.loads(line) for line in (tmp_path / "ev.jsonl").read_text().splitlines()]
-    ref = [json.loads(line) for line in ref_events.splitlines()]
+    events = _event_list((tmp_path / "ev.jsonl").read_text())
+    ref = _event_list(ref_events)
     assert s["maneuvers"] == sum(e["kind"] == "vehicle" for e in events)
     assert len(events) == len(ref)
     for e, r in zip(events, ref, strict=True):
@@ -201,7 +207,7 @@ def test_frames_without_channel_pass_with_a_warning(tmp_path: Path,
     (line,) = _warnings(err)
     assert "--channel can0" in line and "6,000 frames carry no channel" in line
     assert s["mapped_by_channel"] == {"(none)": 6000} and s["ignored_other_channel"] == 0
-    assert (tmp_path / "ev.jsonl").read_text() == reference[1]
+    assert _event_list((tmp_path / "ev.jsonl").read_text()) == _event_list(reference[1])
     rc, s, err = _replay(capsys, log)  # no --channel: one unnamed channel is no mix
     assert rc == 0 and not _warnings(err)
 

@@ -262,7 +262,14 @@ def replay(path: Path, *, filter_ids: bool, channel: str | None) -> Outputs:
                         filter_ids=filter_ids, channel=channel)
     result = replayer.run([path])
     assert result.fatal is None and not result.problems, result.problems[:3]
-    return published, result.vehicle_events
+    # Where an event came from (vehicle, log, the id made of them, position) names the log
+    # file, which the daemon's bus has no name for; the verdicts themselves must be equal.
+    assert all(e["log"] == path.name and e["event_id"] for e in result.vehicle_events)
+    return published, [{k: v for k, v in e.items() if k not in _PROVENANCE}
+                       for e in result.vehicle_events]
+
+
+_PROVENANCE = ("vehicle", "log", "event_id", "position")
 
 
 def daemon(messages: Sequence[can.Message]) -> Outputs:

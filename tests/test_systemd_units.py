@@ -198,6 +198,33 @@ def test_security_exposure_is_low() -> None:
     assert exposure <= MAX_EXPOSURE, proc.stdout
 
 
+@needs_systemd_analyze
+def test_the_mqtt_drop_in_verifies_and_opens_ip_to_the_broker_alone(tmp_path: Path) -> None:
+    """``systemd/roadfriction-mqtt.conf`` as a drop-in of the service: verify stays clean, and
+    ``security`` sees it (Internet sockets allowed) while the deny-all IP list stays."""
+    assert SYSTEMD_ANALYZE is not None
+    units = _verifiable_copies(tmp_path)
+    drop_in = units / "roadfriction.service.d"
+    drop_in.mkdir()
+    shutil.copy(UNIT_DIR / "roadfriction-mqtt.conf", drop_in / "mqtt.conf")
+    proc = subprocess.run([SYSTEMD_ANALYZE, "verify", str(units / "roadfriction.service")],
+                          capture_output=True, text=True, timeout=120, cwd=units)
+    problems = [line for line in proc.stderr.splitlines()
+                if line.strip() and not line.startswith(HOST_UNIT_PREFIXES)]
+    assert not problems and proc.returncode == 0, proc.stderr
+    proc = subprocess.run([SYSTEMD_ANALYZE, "security", "--offline=true", "--no-pager",
+                           "roadfriction.service"], capture_output=True, text=True,
+                          timeout=120, cwd=units)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "Service may allocate Internet sockets" in proc.stdout  # the drop-in was read
+    assert "allow list with non-localhost entries" in proc.stdout  # deny-all, one address let
+    match = re.search(r"Overall exposure level for \S+: (\d+(?:\.\d+)?)", proc.stdout)
+    assert match and float(match.group(1)) <= MAX_EXPOSURE, proc.stdout
+    drop = parse_unit(UNIT_DIR / "roadfriction-mqtt.conf")
+    assert "AF_INET" in word_list(drop, "Service", "RestrictAddressFamilies")
+    assert "IPAddressDeny" not in drop.get("Service", {})  # the unit's deny-all is kept
+
+
 # -- the directives the daemon relies on -----------------------------------------------------------
 
 

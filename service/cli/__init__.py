@@ -3,7 +3,8 @@
 Exit codes: 0 success, 2 usage error, 65 bad input data, 66 nothing to work on (no mapped
 frame accepted from the logs: a log of another car, the wrong or the default ``--config``, an
 empty log; no sample in a sample CSV; outputs are still written, and a warning names the likely
-cause), 73 an output file cannot be created or written, 74 standard output cannot be written
+cause), 69 a service is unreachable (a Dask scheduler, an MQTT broker or its certificate
+not trusted), 73 an output file cannot be created or written, 74 standard output cannot be written
 (``> /dev/full``, a full disk), 78 bad configuration, 130 interrupted (Ctrl-C, SIGINT), 141
 standard output is a pipe whose reader has gone (``| head -1``; quiet, as a program killed by
 SIGPIPE).

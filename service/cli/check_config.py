@@ -57,5 +57,11 @@ def run(args: argparse.Namespace) -> int:
               f"{output.cycle_s * 1000:g} ms, E2E data ID 0x{output.data_id:04X}")
         print(f"# {ground_speed_source(config, mapping)}")
         print(f"# filter taps {taps}; calibration state {check.state_path}")
+        if check.mqtt is not None and config.mqtt is not None:
+            m = config.mqtt
+            port = m.port or (8883 if check.mqtt.tls else 1883)
+            print(f"# live events: mqtt{'s' if check.mqtt.tls else ''}://{m.broker}:{port} "
+                  f"topic {m.topic.replace('{vehicle}', m.vehicle)}, queued in "
+                  f"{check.mqtt.queue_dir} (at most {m.queue_max_events:,} events)")
         print(yaml.safe_dump(data, sort_keys=False), end="")
     return 0

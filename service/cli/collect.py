@@ -8,7 +8,7 @@ its partition of the Parquet dataset that ``replay --manifest`` writes, in batch
 arrived before, is dropped (a sender resends what it has no acknowledgement for). A message is
 acknowledged to the broker only once its batch is on disk, so a killed collector loses nothing
 either. Ends after ``--count`` new events, ``--duration`` seconds, or on SIGTERM / Ctrl-C
-(after writing what it has).
+(after writing what it has; Ctrl-C then exits 130).
 
 Exit status: 0; 69 when the broker cannot be reached or its certificate is not trusted (one
 line); 65 for a TLS file that is not PEM; 73 when the dataset cannot be written; 2 for usage
@@ -48,8 +48,10 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--client-id", default="roadfriction-collector",
                    help="the persistent session's id (default roadfriction-collector)")
     p.add_argument("--tls-ca", type=Path, metavar="CA.pem", help="trust this CA (enables TLS)")
-    p.add_argument("--tls-cert", type=Path, metavar="CERT.pem", help="client certificate")
-    p.add_argument("--tls-key", type=Path, metavar="KEY.pem", help="client key")
+    p.add_argument("--tls-cert", type=Path, metavar="CERT.pem",
+                   help="this client's certificate (PEM, mutual TLS)")
+    p.add_argument("--tls-key", type=Path, metavar="KEY.pem",
+                   help="the client certificate's private key (PEM)")
     p.add_argument("--count", type=int, metavar="N", help="stop after N new events")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.set_defaults(func=run)
@@ -134,6 +136,9 @@ def run(args: argparse.Namespace) -> int:
     except ImportError:
         raise UsageError("collect needs the fleet extra: pip install 'roadfriction[fleet]'"
                          ) from None
+    from service.io.paths import prepare_output_directory
+
+    prepare_output_directory(args.out, "--out")
     host, port = _broker(args.broker, args.tls_ca is not None)
     client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=args.client_id,
                          clean_session=False)
@@ -177,6 +182,7 @@ def run(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     client.loop_start()
     start = time.monotonic()
+    interrupted = False
     try:
         while not stop.is_set() and not collector.done.is_set():
             if args.duration is not None and time.monotonic() - start >= args.duration:
@@ -186,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
                 if time.monotonic() - collector.last_flush >= FLUSH_AFTER_S:
                     collector.flush()
     except KeyboardInterrupt:
-        pass
+        interrupted = True
     finally:
         with collector.lock:
             collector.flush()
@@ -195,4 +201,6 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
     print(f"collected {collector.new:,} new event(s) into {args.out} ({collector.duplicates:,} "
           f"already there, {collector.bad:,} not events)", file=sys.stdout)
+    if interrupted:  # what arrived is written: Ctrl-C ends it as every command, with 130
+        raise KeyboardInterrupt
     return 0

@@ -22,18 +22,18 @@ import sys
 from typing import Any
 
 from service.cli.progress import Progress
-from service.errors import OutputError, UsageError
+from service.errors import UsageError
 from service.fleet.archive import VehicleResult, run_archive
 from service.fleet.manifest import read_manifest
 from service.io.events_parquet import write_vehicle
+from service.io.paths import prepare_output_directory
 
 
 def run_archive_command(args: argparse.Namespace) -> int:
     """Replay the manifest's vehicles into the dataset ``args.out``."""
     if args.out is None:
         raise UsageError("--manifest needs --out DATASET (the events dataset directory)")
-    if args.out.exists() and not args.out.is_dir():
-        raise OutputError(f"--out {args.out}: exists and is not a directory")
+    prepare_output_directory(args.out, "--out")
     if args.scheduler is not None and args.jobs is not None:
         raise UsageError("--jobs is for local processes; a --scheduler has its own workers")
     vehicles = read_manifest(args.manifest)

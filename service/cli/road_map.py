@@ -82,7 +82,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("map needs the fleet extra: pip install 'roadfriction[fleet]'"
                          ) from None
     from service.fleet.road_map import aggregate, geojson
+    from service.io.paths import prepare_output_directory
 
+    prepare_output_directory(args.out, "--out")
     events = read_any_events(args.events)
     cells = aggregate(events, args.resolution)
     status_args = {"min_observations": args.min_observations}

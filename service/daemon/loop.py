@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import errno
 import gc
-import importlib.util
 import logging
 import signal
 import threading
@@ -52,14 +51,15 @@ from service.config import Config
 from service.core.estimator import VehicleRecord
 from service.core.listeners import Listeners
 from service.daemon.bus import BusManager, BusState
-from service.daemon.mqtt_publisher import EventPublisher, vss_signals
+from service.daemon.event_process import EventSender
+from service.daemon.mqtt_publisher import vss_signals
 from service.daemon.notify import Notifier
 from service.errors import ConfigError, RoadFrictionError
 from service.fleet.event_id import identify
 from service.io.config_file import load_config
 from service.io.events_jsonl import vehicle_event_dict
 from service.io.state_file import LoadResult, LoadStatus, StateRefused, load_state, write_state
-from service.startup import Pipeline, build_pipeline
+from service.startup import Pipeline, build_pipeline, check_mqtt
 
 log = logging.getLogger(__name__)
 
@@ -168,6 +168,8 @@ class Daemon:
         self.events = self._make_events(self.config)
         """Live events to an MQTT broker (``mqtt:`` in the config), or ``None``."""
         self._event_class: str | None = None
+        self._event_backlog: list[Callable[[], dict[str, Any]]] = []
+        """Live events of the current step, handed over once its frames are sent."""
         self.pipeline = self._build(self.config)
         self.bus = self._make_bus(self.config, self.pipeline)
         self.stats = LoopStats()
@@ -204,33 +206,13 @@ class Daemon:
             pipe.processor.on_publish.add(self._on_frame_content)
         return pipe
 
-    def _make_events(self, config: Config) -> EventPublisher | None:
-        """The MQTT publisher of ``config.mqtt`` (files relative to the config file)."""
-        m = config.mqtt
-        if m is None:
+    def _make_events(self, config: Config) -> EventSender | None:
+        """The MQTT event process of ``config.mqtt`` (files relative to the config file;
+        checked here, so that a bad file refuses the start)."""
+        files = check_mqtt(config, self.config_path)
+        if files is None or config.mqtt is None:
             return None
-        where = str(self.config_path) if self.config_path is not None else "config"
-        base = self.config_path.parent if self.config_path is not None else Path.cwd()
-
-        def rel(p: str) -> Path:
-            q = Path(p)
-            return q if q.is_absolute() else base / q
-
-        if importlib.util.find_spec("paho") is None:
-            raise ConfigError([f"{where}: mqtt: needs the fleet extra (paho-mqtt): pip install "
-                               "'roadfriction[fleet]'"])
-        tls = None
-        if m.tls is not None:
-            files = (rel(m.tls.ca_file), None if m.tls.cert_file is None else rel(m.tls.cert_file),
-                     None if m.tls.key_file is None else rel(m.tls.key_file))
-            for key, f in zip(("ca_file", "cert_file", "key_file"), files, strict=True):
-                if f is not None and not f.is_file():
-                    raise ConfigError([f"{where}: mqtt.tls.{key}: {f}: no such file"])
-            tls = files
-        try:
-            return EventPublisher(m, rel(m.queue_dir), tls)
-        except (OSError, ValueError) as exc:  # ssl.SSLError is an OSError: a bad PEM file
-            raise ConfigError([f"{where}: mqtt: {exc}"]) from None
+        return EventSender(config.mqtt, files.queue_dir, files.tls)
 
     def _on_frame_content(self, frame: can.Message, content: FrameContent) -> None:
         """A change of the published class goes out as an event too."""
@@ -240,12 +222,13 @@ class Daemon:
         self._event_class = name
         vehicle = self.config.mqtt.vehicle if self.config.mqtt is not None else "vehicle"
         t = float(frame.timestamp)
-        self.events.submit(identify(
+        channel, positions = self.config.can.bus.channel, self.pipeline.processor.positions
+        qualifier, demand, bound = (content.qualifier.name, content.demand,
+                                    content.mu_lower_bound)
+        self._event_backlog.append(lambda: identify(
             {"kind": "class_change", "t_start": t, "t_end": t, "friction_class": name,
-             "qualifier": content.qualifier.name, "friction_demand": content.demand,
-             "mu_lower_bound": content.mu_lower_bound},
-            vehicle, self.config.can.bus.channel, "class_change",
-            self.pipeline.processor.positions))
+             "qualifier": qualifier, "friction_demand": demand, "mu_lower_bound": bound},
+            vehicle, channel, "class_change", positions))
 
     def _build_for_reload(self) -> tuple[Config, Pipeline]:
         """On the reload thread: everything that may be slow (reading, parsing, taps), nothing
@@ -266,11 +249,15 @@ class Daemon:
         if self.events is not None and self.config.mqtt is not None:
             proc = self.pipeline.processor
             now = proc.decoder.last_t
-            obj = vehicle_event_dict(record, proc.qualifier(est.t_end if now is None else now))
-            identify(obj, self.config.mqtt.vehicle, self.config.can.bus.channel,
-                     f"vehicle:{est.phase}", proc.positions)
-            obj["vss"] = vss_signals(obj)
-            self.events.submit(obj)
+            qualifier = proc.qualifier(est.t_end if now is None else now)
+            vehicle, channel = self.config.mqtt.vehicle, self.config.can.bus.channel
+
+            def make() -> dict[str, Any]:
+                obj = vehicle_event_dict(record, qualifier)
+                identify(obj, vehicle, channel, f"vehicle:{est.phase}", proc.positions)
+                obj["vss"] = vss_signals(obj)
+                return obj
+            self._event_backlog.append(make)
         if record.calibration_admitted:
             self._state_dirty = True
         if record.tyre_change:
@@ -389,6 +376,8 @@ class Daemon:
         if mono - self._last_status >= STATUS_EVERY_S:
             self.notifier.status(self._status_text())
             self._last_status = mono
+            if self.events is not None:
+                self.events.flush()  # what the event process could not take at once
         if self._state_dirty:
             self._save_state()
 
@@ -405,17 +394,31 @@ class Daemon:
                 log.exception("internal error #%d (continuing)", self.stats.internal_errors)
             return
         self.stats.consecutive_errors = 0
-        if not frames:
+        if frames:
+            for frame in frames:
+                if self.bus.send(frame):
+                    self.stats.published += 1
+                    self._send_failures = 0
+                elif self.bus.state is not BusState.CLOSED:  # closed: not running, not a fault
+                    self._send_failures += 1
+                if self.on_publish:
+                    self.on_publish(frame)
+            self._update_bus_fault()
+        if self._event_backlog:
+            self._submit_events()
+
+    def _submit_events(self) -> None:
+        """The live events this step made, formed and handed over after its frames went out:
+        the frame never waits for them."""
+        backlog, self._event_backlog = self._event_backlog, []
+        if self.events is None:
             return
-        for frame in frames:
-            if self.bus.send(frame):
-                self.stats.published += 1
-                self._send_failures = 0
-            elif self.bus.state is not BusState.CLOSED:  # closed: not running, not a fault
-                self._send_failures += 1
-            if self.on_publish:
-                self.on_publish(frame)
-        self._update_bus_fault()
+        for make in backlog:
+            try:
+                self.events.submit(make())
+            except Exception:  # an event is never worth the loop
+                self.stats.internal_errors += 1
+                log.exception("internal error forming a live event (continuing)")
 
     def _update_bus_fault(self) -> None:
         """Tell the frame processor whether the bus itself is faulty: the interface is down or

@@ -1,14 +1,16 @@
 """Live maneuver events to an MQTT broker, without ever holding up the CAN loop.
 
-The loop hands each event to :meth:`EventPublisher.submit` (an in-memory hand-over, no I/O).
-A background thread writes it to the bounded crash-safe queue on disk
+It runs in the daemon's event process (:mod:`service.daemon.event_process`, which feeds
+:meth:`EventPublisher.submit` from the daemon's pipe), so that none of its work shares the CAN
+loop's interpreter. A background thread writes each event to the bounded crash-safe queue on disk
 (:class:`service.io.event_queue.EventQueue`) and publishes the queue's oldest event, QoS 1,
 one at a time so that they arrive in order; an event leaves the queue at the broker's PUBACK.
 While the broker is unreachable events wait on disk, and paho-mqtt reconnects with a back-off
 of 1-30 s; after a restart (even a SIGKILL) the queue is published first. An event whose
 PUBACK was lost with the connection is sent again: the consumer deduplicates by ``event_id``
-(``roadfriction collect`` does). An event is on disk within milliseconds of the maneuver's end:
-a SIGKILL inside that window loses it.
+(``roadfriction collect`` does). An event is on disk within milliseconds of the maneuver's end;
+a SIGKILL of the daemon alone loses nothing it handed over (the event process reads the pipe to
+its end), one of both processes inside that window loses that event.
 
 Payload: the vehicle event of ``replay --events`` (with ``event_id``, ``vehicle`` and
 ``position``) and ``vss``: the COVESA VSS signals the estimator can honestly fill
@@ -21,6 +23,7 @@ import json
 import logging
 import queue
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -98,8 +101,18 @@ class EventPublisher:
         self._thread.start()
 
     def stop(self, timeout_s: float = 2.0) -> None:
-        """Write what was handed over to the queue, give the broker ``timeout_s`` for what is
-        in flight, and disconnect; what is unacknowledged stays queued for the next start."""
+        """Write what was handed over to the queue, give the broker up to ``timeout_s`` to
+        acknowledge what waits (not while it is known to be unreachable), and disconnect;
+        what is unacknowledged stays queued for the next start."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                idle = (self._inbox.empty() and self._inflight is None and not len(self.queue))
+                unreachable = not self._connected and self._last_failure == "failing"
+            if idle or unreachable:
+                break
+            self._wake.set()
+            time.sleep(0.02)
         self._stop = True
         self._wake.set()
         self._thread.join(timeout_s)

@@ -20,7 +20,9 @@ from service.fleet.position import PositionTrack
 def event_id(vehicle: str, log: str, kind: str, t_start: float | None) -> str:
     """16 hex digits for (vehicle, log file name, kind, start time in s)."""
     start = "none" if t_start is None else f"{t_start:.6f}"
-    key = "\x1f".join((vehicle, log, kind, start)).encode("utf-8")
+    # surrogateescape: a file name that is not UTF-8 (its undecodable bytes arrive as lone
+    # surrogates) hashes as its own bytes, the same on every run.
+    key = "\x1f".join((vehicle, log, kind, start)).encode("utf-8", "surrogateescape")
     return hashlib.blake2b(key, digest_size=8).hexdigest()
 
 

@@ -183,3 +183,23 @@ class PathGuard:
         for name in sorted(present):
             if name in names or name.lower().endswith(suffixes):
                 self.output(Path(directory) / name, label)
+
+
+def prepare_output_directory(path: Path, option: str) -> None:
+    """An output that is a directory (an events dataset, a map): created with its parents if
+    missing, and proved writable before any work, so that a bad name is refused at once.
+
+    Raises:
+        OutputError: one line naming ``option`` and ``path`` (exit 73).
+    """
+    from service.errors import OutputError
+
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{option} {path}: exists and is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".roadfriction-probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise OutputError(f"{option} {path}: {exc.strerror or exc}") from None
