@@ -336,7 +336,10 @@ class TractionConfig(_Model):
     max_slip: Annotated[float, Field(gt=0.01, lt=1, allow_inf_nan=False)] = 0.15
     max_slip_rate_per_s: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)] = 2.0
     reduced_ratio: Fraction = 0.85
-    """k/k*_traction at or below this is REDUCED."""
+    """k/k*_traction at or below this is REDUCED, if k is also below the braking reference k*
+    of the driven wheels (the two references agree). Until three accelerations have
+    calibrated k*_traction, k against the ``calibration_band``'s lower edge times the proven
+    braking k* (``basis`` "traction_provisional")."""
     high_ratio: Annotated[float, Field(gt=0, lt=2, allow_inf_nan=False)] | None = None
     """Above this an acceleration says HIGH; ``null`` (default): it never promises HIGH (an
     acceleration proves no high µmax, and its fit spans a narrow µ range)."""

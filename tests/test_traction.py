@@ -38,7 +38,8 @@ def _config(**traction: object) -> EstimatorConfig:
     )
 
 
-def _acceleration(cfg: EstimatorConfig) -> Iterator[tuple[float, tuple[float, ...], float]]:
+def _acceleration(cfg: EstimatorConfig, k_true: float = K_TRUE
+                  ) -> Iterator[tuple[float, tuple[float, ...], float]]:
     """(t, wheels, true speed): cruise, then the driven front wheels ramp the acceleration to
     1.2 m/s² over 2 s, hold 1 s and ramp back; slip s = µ/k on each, µ = (F/2)/N (the
     quasi-static load the estimator assumes)."""
@@ -59,7 +60,7 @@ def _acceleration(cfg: EstimatorConfig) -> Iterator[tuple[float, tuple[float, ..
             a = 1.2 * (5.0 - tau) / 2.0
         f = force(a, v) if a > 0.0 else 0.0
         loads = (veh.static_load_n.fl - f * h_over_l / 2, veh.static_load_n.fr - f * h_over_l / 2)
-        front = tuple(v / (1.0 - (f / 2 / n) / K_TRUE) for n in loads)
+        front = tuple(v / (1.0 - (f / 2 / n) / k_true) for n in loads)
         yield t, (front[0], front[1], v, v), v
         v += (a - (veh.drag_coefficient_kg_per_m * v * v + veh.rolling_resistance_n)
               / veh.mass_kg * (a > 0.0)) * dt
@@ -146,3 +147,59 @@ def test_fir_taps_are_given_newest_first() -> None:
     assert fir.taps == (0.5, -0.5)
     fir.push(1.0)
     assert fir.push(3.0) == pytest.approx(0.5 * 3.0 - 0.5 * 1.0)
+
+
+def _verdict_of(k_true: float, brakes_proven: bool, traction_k_star: float | None = None
+                ) -> VehicleRecord:
+    """The traction record of one acceleration on a tyre of slope ``k_true``; the braking
+    reference at 30 (proven by a hard brake, or the factory's), and the traction reference
+    calibrated at ``traction_k_star`` by three accelerations (``None``: not calibrated)."""
+    cfg = _config()
+    est = FrictionEstimator(cfg, taps_for(cfg))
+    assert est.traction is not None
+    if brakes_proven:
+        est.reference.add(30.0, 0, certain=True)
+    if traction_k_star is not None:
+        for i in range(3):
+            est.traction.reference.add(traction_k_star, i)
+    records: list[VehicleRecord] = []
+    est.on_vehicle.add(records.append)
+    for t, w, v in _acceleration(cfg, k_true):
+        est.update(t, w, v, False, t, 0.02)
+    [rec] = [r for r in records if r.estimate.phase == "traction"]
+    return rec
+
+
+@pytest.mark.parametrize(("k_true", "proven", "verdict", "withheld"), [
+    (20.0, True, "reduced", None),      # 0.67 of the braking k*: below 0.85 × 0.95
+    (26.0, True, "not_available", "traction reference not calibrated yet"),  # 0.87: not so
+    (20.0, False, "not_available", "traction reference not calibrated yet"),  # factory k*
+])
+def test_a_proven_braking_reference_stands_in_until_the_traction_one_calibrates(
+        k_true: float, proven: bool, verdict: str, withheld: str | None) -> None:
+    est = _verdict_of(k_true, proven).estimate
+    assert est.friction_class.name.lower() == verdict and est.withheld == withheld
+    assert est.k is not None and est.ratio is not None
+    if proven:  # the ratio is against the reference that stood in, and says so
+        assert est.k_star == pytest.approx(0.95 * 30.0)
+        assert est.ratio == pytest.approx(est.k / est.k_star)
+    if verdict == "reduced":
+        assert est.basis == "traction_provisional"
+
+
+@pytest.mark.parametrize(("k_true", "verdict"), [
+    (25.0, "reduced"),        # 0.63 of k*_traction 40 and below the braking k* 30
+    (32.0, "not_available"),  # 0.80 of k*_traction, but above the braking k*: not confirmed
+    (38.0, "not_available"),  # 0.95: no verdict
+])
+def test_a_traction_reduced_needs_a_slope_below_the_braking_reference_too(
+        k_true: float, verdict: str) -> None:
+    rec = _verdict_of(k_true, True, traction_k_star=40.0)
+    est = rec.estimate
+    assert est.k_star == pytest.approx(40.0) and est.ratio is not None
+    assert est.friction_class.name.lower() == verdict
+    if verdict == "reduced":
+        assert est.basis == "traction_ratio"
+    elif est.ratio <= 0.85:
+        assert est.withheld is not None and "not below the braking one" in est.withheld
+        assert not rec.calibration_admitted  # a fit below the REDUCED line never calibrates

@@ -43,6 +43,9 @@ class Basis(StrEnum):
     LIMIT = "limit"                    # unstable below the HIGH bound: the limit was found
     LIGHT_RATIO = "light_ratio"        # the fused ratio at the light µcut (fusion.py)
     TRACTION_RATIO = "traction_ratio"  # the driven wheels' ratio while accelerating
+    # ... against the band's lower edge around the proven braking k*, until the traction
+    # reference has calibrated (traction.py)
+    TRACTION_PROVISIONAL = "traction_provisional"
 
 
 

@@ -19,11 +19,17 @@ slope at the braking µcut (the secant effect); on a lubricated road it is lower
 accelerations fall below the band, and wild fits above it. (A window after a HIGH brake,
 ``calibration_window_s``, is optional: on its own it let the accelerations after a block's
 last hard brake calibrate, which the car made on the next road.) A REDUCED acceleration
-never calibrates. Until three have calibrated it, accelerations give no verdict. Each driven wheel's
-ratio k/k*_traction is fused as the braking tiers are (:mod:`service.core.fusion`); a fused
-ratio at or below ``reduced_ratio`` says REDUCED (``basis`` "traction_ratio"), above
-``high_ratio`` (off by default) HIGH, otherwise no verdict. The ground speed's uncertainty
-gates the verdict as for a brake.
+never calibrates. Each driven wheel's ratio k/k*_traction is fused as the braking tiers are
+(:mod:`service.core.fusion`); a fused ratio at or below ``reduced_ratio`` says REDUCED
+(``basis`` "traction_ratio") if the fused k also lies below the braking reference itself —
+on a dry road the slope at the traction µcut is at least the braking one, so a k above it is
+a dry road's, and the two references must agree (one acceleration's k scatters 10-15 %, and
+the traction reference is calibrated by accelerations alone); above ``high_ratio`` (off by
+default) HIGH; otherwise no verdict. Until three accelerations have calibrated the traction
+reference, the band's lower edge around a braking reference that hard brakes have proven
+stands in for it (``basis`` "traction_provisional", REDUCED only): a drive that meets a
+lubricated road within its first accelerations, or just after a change of tyre, is not
+silent there. The ground speed's uncertainty gates the verdict as for a brake.
 
 An acceleration begins as the brake before it ends, while the undriven wheels are not yet
 trusted again: the observer's speed still carries the error it gathered through the brake,
@@ -219,14 +225,21 @@ class TractionEstimator:
         self.bridged += 1
 
     def finish(self, calibration_allowed: bool, bridge: SpeedBridge | None = None,
-               k_band: tuple[float, float] = (0.0, math.inf)) -> TractionOutcome:
+               k_brake: float | None = None, brake_proven: bool = False) -> TractionOutcome:
         """The acceleration that just ended: fuse, classify, then let it calibrate.
 
         ``bridge``: the observer's latest bridge; when it spans the acceleration's start, the
         points are formed again with the speed it corrects first (module docstring).
-        ``k_band``: (lowest, highest) k, µ per unit slip, that may calibrate."""
+        ``k_brake``: the braking reference k* of the driven wheels, µ per unit slip: the
+        ``calibration_band`` around it decides which accelerations calibrate, a REDUCED must
+        also lie below it, and once hard brakes have proven it (``brake_proven``) it stands in
+        for the traction reference until that has calibrated (module docstring). ``None``:
+        every acceleration may calibrate, and no verdict before the traction reference's."""
         cfg = self.config
         t = cfg.traction
+        band_low, band_high = t.calibration_band
+        k_band = ((band_low * k_brake, band_high * k_brake) if k_brake is not None
+                  else (0.0, math.inf))
         if bridge is not None and self._records and self._spans_start(bridge):
             self._apply_bridge(bridge)
         self._points.clear()
@@ -253,19 +266,39 @@ class TractionEstimator:
             k_star * fused.ratio)
         ready = self.reference.reference.n_maneuvers >= MIN_CALIBRATION
         cls = FrictionClass.NOT_AVAILABLE
-        if problem is None and fused is not None and speed_ok and ready:
-            if fused.ratio <= t.reduced_ratio:
-                low = cfg.classifier.low_ratio
-                cls = (FrictionClass.LOW if low is not None and fused.ratio < low
+        basis = Basis.TRACTION_RATIO
+        k = k_star * fused.ratio if fused is not None else None
+        ratio = fused.ratio if fused is not None else None
+        low = cfg.classifier.low_ratio
+        unconfirmed = False
+        if (problem is None and fused is not None and speed_ok and not ready
+                and brake_proven and k_brake is not None):
+            # Until three accelerations have calibrated it, the band's lower edge around the
+            # proven braking reference stands in (the lowest k a dry road's acceleration has).
+            k_star = band_low * k_brake
+            ratio = k / k_star if k is not None else None
+            basis = Basis.TRACTION_PROVISIONAL
+            if ratio is not None and ratio <= t.reduced_ratio:
+                cls = (FrictionClass.LOW if low is not None and ratio < low
                        else FrictionClass.REDUCED)
-            elif t.high_ratio is not None and fused.ratio > t.high_ratio:
+        elif problem is None and fused is not None and speed_ok and ready and ratio is not None:
+            if ratio <= t.reduced_ratio:
+                # Both references must agree: on a dry road the traction µcut's slope is at
+                # least the braking one (the secant effect), so a k above the braking k* is a
+                # dry road's whatever the traction reference, which accelerations alone
+                # calibrate, says.
+                if k_brake is None or (k is not None and k <= k_brake):
+                    cls = (FrictionClass.LOW if low is not None and ratio < low
+                           else FrictionClass.REDUCED)
+                else:
+                    unconfirmed = True
+            elif t.high_ratio is not None and ratio > t.high_ratio:
                 cls = FrictionClass.HIGH
         est = VehicleEstimate(
             friction_class=cls,
-            basis=Basis.TRACTION_RATIO if cls is not FrictionClass.NOT_AVAILABLE else None,
+            basis=basis if cls is not FrictionClass.NOT_AVAILABLE else None,
             mu_cut=self.mu_cut if fused is not None else None,
-            ratio=fused.ratio if fused is not None else None,
-            k=k_star * fused.ratio if fused is not None else None,
+            ratio=ratio, k=k,
             k_star=k_star, demand=demand,
             wheels=fused.used if fused is not None else (),
             outliers=fused.outliers if fused is not None else (),
@@ -280,13 +313,17 @@ class TractionEstimator:
         if not speed_ok and problem is None:
             est = replace(est, withheld=f"ground speed uncertain: {100.0 * sigma:.2f} % of the "
                           f"speed, too much for the slip at µ {self.mu_cut}")
-        elif fused is not None and problem is None and not ready:
+        elif fused is not None and problem is None and not ready and cls is (
+                FrictionClass.NOT_AVAILABLE):
             est = replace(est, withheld="traction reference not calibrated yet")
+        elif unconfirmed and k_brake is not None:
+            est = replace(est, withheld=f"below the traction reference but not below the "
+                          f"braking one (k {k:.1f} > k* {k_brake:.1f}): not confirmed")
         admitted = (calibration_allowed and problem is None and fused is not None and speed_ok
                     and cls is not FrictionClass.REDUCED and cls is not FrictionClass.LOW
-                    and not est.unstable_wheels
-                    and (fused is None or k_band[0] <= k_star * fused.ratio <= k_band[1]))
+                    and not unconfirmed and not est.unstable_wheels
+                    and k is not None and k_band[0] <= k <= k_band[1])
         before = self.reference.k_star
-        if admitted and fused is not None:
-            self.reference.add(k_star * fused.ratio, self.count, False)
+        if admitted and k is not None:
+            self.reference.add(k, self.count, False)
         return TractionOutcome(est, results, refs, admitted, before, self.reference.k_star)
