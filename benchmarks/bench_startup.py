@@ -1,6 +1,13 @@
 """Start-up: ``python -m service run`` from ``Popen`` to ``READY=1``, against the interpreter.
 
     .venv/bin/python benchmarks/bench_startup.py [--runs 15] [--interface virtual|socketcan]
+    .venv/bin/python benchmarks/bench_startup.py --python GATEWAY_VENV/bin/python
+
+``--python``: a gateway install, an interpreter whose environment holds roadfriction installed
+as a gateway has it (``pip install .``: no extras, so no asammdf); the daemon and the floors
+run with it from a directory outside the checkout, so the installed package is what starts.
+Reported then: READY, the daemon's resident memory at READY (``VmRSS``), and what each
+package's imports cost at start (``-X importtime`` of one start, own time per package).
 
 The daemon is started as systemd starts it (``run --config``, a test ``NOTIFY_SOCKET``, a
 watchdog), with cached taps and a saved calibration state (the second start onwards: the
@@ -44,6 +51,22 @@ NO_ASAMMDF = ("import sys; sys.modules['asammdf'] = None\n"
 def to_ready(cfg: Path, tmp: Path, timeout: float = 120.0, no_asammdf: bool = False,
              env: dict[str, str] | None = None) -> float:
     """Seconds from Popen to the READY=1 datagram; the daemon is then stopped (SIGTERM)."""
+    return start(cfg, tmp, timeout, no_asammdf, env)[0]
+
+
+def _rss_kib(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return 0
+
+
+def start(cfg: Path, tmp: Path, timeout: float = 120.0, no_asammdf: bool = False,
+          env: dict[str, str] | None = None, python: str = PY, cwd: Path = REPO,
+          importtime: bool = False) -> tuple[float, int, str]:
+    """(seconds from Popen to READY=1, resident KiB at READY, the daemon's stderr); the
+    daemon is then stopped (SIGTERM)."""
     path = tmp / "notify.sock"
     path.unlink(missing_ok=True)
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
@@ -52,8 +75,10 @@ def to_ready(cfg: Path, tmp: Path, timeout: float = 120.0, no_asammdf: bool = Fa
         env = dict(os.environ, **(env or {}), NOTIFY_SOCKET=str(path),
                    WATCHDOG_USEC="10000000")
         t0 = time.monotonic()
-        argv = [PY, "-c", NO_ASAMMDF] if no_asammdf else [PY, "-m", "service"]
-        proc = subprocess.Popen([*argv, "run", "--config", str(cfg)], cwd=REPO,
+        flags = ["-X", "importtime"] if importtime else []
+        argv = ([python, *flags, "-c", NO_ASAMMDF] if no_asammdf
+                else [python, *flags, "-m", "service"])
+        proc = subprocess.Popen([*argv, "run", "--config", str(cfg)], cwd=cwd,
                                 env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE, text=True)
         try:
@@ -61,6 +86,7 @@ def to_ready(cfg: Path, tmp: Path, timeout: float = 120.0, no_asammdf: bool = Fa
                 msg = sock.recv(4096).decode()
                 if "READY=1" in msg:
                     took = time.monotonic() - t0
+                    rss = _rss_kib(proc.pid)
                     break
         except TimeoutError:
             proc.kill()
@@ -70,7 +96,67 @@ def to_ready(cfg: Path, tmp: Path, timeout: float = 120.0, no_asammdf: bool = Fa
         _, err = proc.communicate(timeout=30)
         if proc.returncode != 0:
             raise SystemExit(f"bench_startup: daemon exited {proc.returncode}: {err[-2000:]}")
-    return took
+    return took, rss, err
+
+
+def import_costs(stderr: str, top: int = 12) -> list[tuple[str, float]]:
+    """Seconds of a ``-X importtime`` log by distribution-level package (the first component
+    of each module's name: ``numpy``, ``cantools``, ``service``...), the costliest first. Self
+    times are summed, so each module's own work counts once, under the package it belongs to,
+    whichever package imported it."""
+    costs: dict[str, float] = {}
+    for line in stderr.splitlines():
+        if not line.startswith("import time:"):
+            continue
+        fields = line[len("import time:"):].split("|")
+        if len(fields) != 3 or not fields[0].strip().isdigit():
+            continue  # the header line
+        root = fields[2].strip().split(".")[0]
+        costs[root] = costs.get(root, 0.0) + int(fields[0]) / 1e6
+    return sorted(costs.items(), key=lambda kv: -kv[1])[:top]
+
+
+def gateway(python: str, runs: int, channel: str, interface: str) -> int:
+    """Start-up and memory of an installed roadfriction (see the module docstring)."""
+    tmp = Path(tempfile.mkdtemp(prefix="bench_startup-gateway."))
+    outside = tmp / "cwd"
+    outside.mkdir()
+    where = subprocess.run([python, "-c", "import service, can; print(service.__file__); "
+                            "import sys; print('asammdf' in sys.modules)"],
+                           cwd=outside, check=True, capture_output=True, text=True).stdout.split()
+    if where[0].startswith(str(REPO)):
+        raise SystemExit(f"bench_startup: {python} imports the checkout ({where[0]}), "
+                         "not an installed roadfriction")
+    cfg = bench_vcan.write_config(tmp, channel, interface)
+    env = {"XDG_CACHE_HOME": str(tmp / "xdg"), "HOME": str(tmp)}
+    first = start(cfg, tmp, env=env, python=python, cwd=outside)
+    ready, rss, bare, libs = [], [], [], []
+    for _ in range(runs):
+        bare.append(timed([python, "-c", "pass"], outside))
+        libs.append(timed([python, "-c", "import can, cantools, numpy"], outside))
+        took, kib, _ = start(cfg, tmp, env=env, python=python, cwd=outside)
+        ready.append(took)
+        rss.append(kib)
+    _, _, log = start(cfg, tmp, env=env, python=python, cwd=outside, importtime=True)
+    costs = import_costs(log)
+    m_ready = statistics.median(ready)
+    print(f"gateway install ({where[0]}; asammdf imported: {where[1]}), {interface} bus, "
+          f"{runs} runs (medians; min-max):")
+    print(f"  first start (no state; shipped taps)   {first[0]:.3f} s, "
+          f"RSS {first[1] / 1024:.1f} MiB")
+    print(f"  Popen -> READY=1                       {m_ready:.3f} s "
+          f"({min(ready):.3f}-{max(ready):.3f}) target <= 1 s")
+    print(f"  RSS at READY                           {statistics.median(rss) / 1024:.1f} MiB "
+          f"({min(rss) / 1024:.1f}-{max(rss) / 1024:.1f})")
+    print(f"  python -c pass                         {statistics.median(bare):.3f} s")
+    print(f"  python -c 'import can, cantools, numpy' {statistics.median(libs):.3f} s")
+    print(f"  READY / library-import floor           {m_ready / statistics.median(libs):.2f}x")
+    total = sum(c for _, c in import_costs(log, top=10**6))
+    print(f"  imports at start by package, own time (one start with -X importtime: "
+          f"{total:.3f} s in all, inflated by the measurement):")
+    for name, secs in costs:
+        print(f"    {name:<28} {secs:.3f} s")
+    return 0
 
 
 def fresh_start(tmp: Path, channel: str, interface: str) -> tuple[float, list[str]]:
@@ -88,9 +174,9 @@ def fresh_start(tmp: Path, channel: str, interface: str) -> tuple[float, list[st
     return took, wrote
 
 
-def timed(argv: list[str]) -> float:
+def timed(argv: list[str], cwd: Path = REPO) -> float:
     t0 = time.monotonic()
-    subprocess.run(argv, cwd=REPO, check=True, capture_output=True)
+    subprocess.run(argv, cwd=cwd, check=True, capture_output=True)
     return time.monotonic() - t0
 
 
@@ -100,7 +186,12 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=15)
     ap.add_argument("--interface", default="socketcan" if in_vm else "virtual")
     ap.add_argument("--channel", default="vcan0")
+    ap.add_argument("--python", default=None,
+                    help="the interpreter of a gateway install (roadfriction installed, no "
+                         "extras): measure it instead of the checkout")
     args = ap.parse_args()
+    if args.python is not None:
+        return gateway(args.python, args.runs, args.channel, args.interface)
     tmp = Path(tempfile.mkdtemp(prefix="bench_startup."))
     cfg = bench_vcan.write_config(tmp, args.channel, args.interface)
     first = to_ready(cfg, tmp)  # writes the tap cache and the state file
