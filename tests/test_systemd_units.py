@@ -223,6 +223,8 @@ def test_the_mqtt_drop_in_verifies_and_opens_ip_to_the_broker_alone(tmp_path: Pa
     drop = parse_unit(UNIT_DIR / "roadfriction-mqtt.conf")
     assert "AF_INET" in word_list(drop, "Service", "RestrictAddressFamilies")
     assert "IPAddressDeny" not in drop.get("Service", {})  # the unit's deny-all is kept
+    # setpriority let back in for the event process's lower priority, and nothing else
+    assert word_list(drop, "Service", "SystemCallFilter") == ["setpriority"]
 
 
 # -- the directives the daemon relies on -----------------------------------------------------------

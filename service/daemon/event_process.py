@@ -10,8 +10,9 @@ publisher's Python work (JSON, the queue's writes, paho's packets) then holds th
 to the interpreter's switch interval (5 ms) each time a frame arrives while it runs. On the
 test VM, with a class change every 35 ms, that took the error frame → ``RoadFriction`` latency
 from 2.7 to 12 ms at the median (``docs/results/fleet_live.md``). The child also runs at a
-lower CPU priority where it may (``os.setpriority``; the systemd unit's system-call filter
-forbids it, then it keeps the unit's ``Nice=``).
+lower CPU priority where it may (``os.setpriority``, 10 nice levels below the daemon: the
+shipped unit's system-call filter forbids it, ``systemd/roadfriction-mqtt.conf`` lets it back
+in; where it is refused the child keeps the unit's ``Nice=``).
 
 The pipe is the hand-over, not the store: the child writes each event to the disk queue as it
 reads it. If the daemon dies, even by SIGKILL, the child reads to the end of the pipe (what the
