@@ -39,7 +39,7 @@ from service.sim.sensors import (
     ToothedWheelSensor,
     WheelSensorConfig,
 )
-from service.sim.surface import SURFACES, make_tire, sample_surface
+from service.sim.surface import SURFACES, SurfaceSample, TireModel, make_tire, sample_surface
 from service.sim.tire import TireCurve, regression_slope
 from service.sim.vehicle import G, LoadTransfer, VehicleParams, resistance_n
 
@@ -145,6 +145,16 @@ class AccelerationTruth:
                 "t_end": round(self.t_end, 6), "surface": self.surface,
                 "lubricated": self.lubricated, "mu_max": round(self.mu_max, 6),
                 "demand_reached": round(self.demand_reached, 6)}
+
+
+def _wheel_tires(surface: SurfaceSample, factors: tuple[float, ...], model: TireModel
+                 ) -> list[TireCurve] | None:
+    """Each wheel's slip curve on ``surface`` with its stiffness scaled by its factor, or
+    ``None`` when every factor is 1 (all wheels share the one curve)."""
+    if all(f == 1.0 for f in factors):
+        return None
+    return [make_tire(replace(surface, stiffness=surface.stiffness * f), model)
+            for f in factors]
 
 
 class _DriveRun:
@@ -380,13 +390,7 @@ class Simulator:
                 m = replace(m, surface=sample_surface(SURFACES[segment.surface],
                                                       self._route_rng))
             tire = make_tire(m.surface, cfg.tire_model)
-            run.wheel_tires = None
-            if any(f != 1.0 for f in factors):
-                run.wheel_tires = [
-                    make_tire(replace(m.surface, stiffness=m.surface.stiffness * f),
-                              cfg.tire_model)
-                    for f in factors
-                ]
+            run.wheel_tires = _wheel_tires(m.surface, factors, cfg.tire_model)
             # Back up to speed, cruise, then brake.
             self._traction_mu = (m.traction_mu if m.traction_mu is not None
                                  else self.program.style.traction_mu)
@@ -407,11 +411,7 @@ class Simulator:
                     m = replace(m, surface=sample_surface(SURFACES[here.surface],
                                                           self._route_rng))
                     tire = make_tire(m.surface, cfg.tire_model)
-                    run.wheel_tires = None
-                    if any(f != 1.0 for f in factors):
-                        run.wheel_tires = [
-                            make_tire(replace(m.surface, stiffness=m.surface.stiffness * f),
-                                      cfg.tire_model) for f in factors]
+                    run.wheel_tires = _wheel_tires(m.surface, factors, cfg.tire_model)
                 segment = here
             truth = self._truth(m, t0 + run.t, tire)
             x_start = run.x
