@@ -329,7 +329,9 @@ def test_reload_of_a_large_dbc_keeps_publishing() -> None:
     new pipeline is built on a thread of its own while the old one publishes."""
     figures = bench_reload.gap(bench_reload.messages_for_bytes(min(MAX_DBC_BYTES, 1 << 20)
                                                                - 4096))
-    assert figures["reload_s"] > 1.0  # a long build (the case the fix is for)
+    # A long build (the case the fix is for): built on the loop's thread, it alone would make
+    # a gap of twice the bound below (on a fast machine the parse takes about a second).
+    assert figures["reload_s"] > 0.7
     assert figures["longest_gap_s"] < 0.35  # cycle 0.1 s
     assert figures["frames_during"] >= 0.7 * figures["reload_s"] / 0.1
 

@@ -19,8 +19,9 @@ from service.can.database import PROJECT_DBC
 from service.can.encoder import FrameContent, RoadFrictionEncoder, frame_content
 from service.can.mapping import build_output_spec
 from service.config import Config
-from service.core.classifier import FrictionClass, WheelEstimate
+from service.core.classifier import Basis, FrictionClass
 from service.core.estimator import Verdict
+from service.core.fusion import VehicleEstimate
 from service.core.qualifier import Qualifier
 
 # -- 8. encoder -----------------------------------------------------------------------------------
@@ -137,8 +138,10 @@ def test_encoder_clamps_the_largest_finite_floats(value: float) -> None:
 
 
 def make_verdict(cls: FrictionClass = FrictionClass.HIGH) -> Verdict:
-    est = WheelEstimate(wheel="fl", friction_class=cls, basis="ratio", k=29.0, k_star=30.0,
-                        ratio=29.0 / 30.0, demand=0.45, n_points=40, t_start=1.0, t_end=3.0)
+    est = VehicleEstimate(friction_class=cls, basis=Basis.RATIO, mu_cut=0.4, ratio=29.0 / 30.0,
+                          k=29.0, k_star=30.0, demand=0.45, wheels=("fl",), outliers=(),
+                          plausible=True, problem=None, problem_kind=None, unstable_wheels=(),
+                          n_points=40, t_start=1.0, t_end=3.0)
     return Verdict(t_s=10.0, friction_class=cls, estimate=est, k_star=30.0,
                    k_star_source="factory", demand=0.45, mu_lower_bound=0.45, age_s=7.0,
                    calibration_fill=0.3, inputs_ok=True)

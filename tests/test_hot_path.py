@@ -31,8 +31,22 @@ from service.core.slip import wheel_slip
 from synthetic import crescendo
 
 
-class ReferenceSource(GroundSpeedSource):
-    """The wheel-trust rule evaluated per sample, as it was written before the table."""
+class ReferenceSource:
+    """The wheel-trust rule evaluated per sample, as it was written before the table, on a
+    source's observer and settings (beside the class, not a subclass: the compiled build's
+    classes cannot be subclassed here, and this way both builds run the same test)."""
+
+    def __init__(self, source: GroundSpeedSource) -> None:
+        self.source = source
+        self.settings = source.settings
+        self.observer = source.observer
+        self._braked = source._braked
+        self._driven = source._driven
+        self._untrusted_until = -math.inf
+        self.last: GroundSpeedEstimate | None = None
+
+    def on_accel(self, t_s: float, accel_mps2: float) -> None:
+        self.source.on_accel(t_s, accel_mps2)
 
     def on_wheels(self, t_s, wheels_mps, braking, driving):  # type: ignore[no-untyped-def]
         s, obs = self.settings, self.observer
@@ -99,8 +113,7 @@ def _config(braked: list[str], drive: str) -> EstimatorConfig:
 def test_trust_table_equals_the_rule_per_sample(braked: list[str], drive: str) -> None:
     cfg = _config(braked, drive)
     fast = make_ground_speed_source(cfg)
-    ref = make_ground_speed_source(cfg)
-    ref.__class__ = ReferenceSource
+    ref = ReferenceSource(make_ground_speed_source(cfg))
     rng = np.random.default_rng(7)
     t = 0.0
     v = 20.0

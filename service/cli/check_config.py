@@ -13,6 +13,7 @@ from typing import Any
 import yaml
 
 from service.can.mapping import ground_speed_source
+from service.core import core_build
 from service.io.config_file import load_config
 from service.startup import check_pipeline
 
@@ -43,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"config": data, "can_filters": filters, "warnings": warnings,
                           "ground_speed": ground_speed_source(config, mapping),
-                          "taps": check.taps_source, "state_file": str(check.state_path)},
+                          "taps": check.taps_source, "state_file": str(check.state_path),
+                          "core": core_build()},
                          indent=2))
     else:
         print(f"# {args.file}: valid", flush=True)
@@ -57,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
               f"{output.cycle_s * 1000:g} ms, E2E data ID 0x{output.data_id:04X}")
         print(f"# {ground_speed_source(config, mapping)}")
         print(f"# filter taps {taps}; calibration state {check.state_path}")
+        print(f"# core: {core_build()}")
         if check.mqtt is not None and config.mqtt is not None:
             m = config.mqtt
             port = m.port or (8883 if check.mqtt.tls else 1883)

@@ -30,6 +30,8 @@ from dataclasses import dataclass, field, replace
 from operator import itemgetter
 from typing import Any, NamedTuple
 
+from mypy_extensions import mypyc_attr
+
 from service.config import WHEELS, EstimatorConfig, Wheel
 from service.core.calibration import CalibrationBuffer
 from service.core.classifier import Basis, FrictionClass, WheelEstimate, classify_maneuver
@@ -233,6 +235,9 @@ driven ones (traction): a comprehension over a zip costs about four times as muc
 in CPython 3.11. The same operations in the same order, so the same bits as :func:`_lerp_any`."""
 
 
+# Research code subclasses the estimator to record what it sees (benchmarks/reproduce_thesis.py):
+# a compiled build allows that for this class only.
+@mypyc_attr(allow_interpreted_subclasses=True)
 class FrictionEstimator:
     """Consumes wheel-speed samples; produces maneuver results and verdicts.
 

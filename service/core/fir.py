@@ -74,6 +74,11 @@ class StreamingFIR:
         return {"taps_rev": self._taps_rev, "buf": self._buf, "head": self._head,
                 "count": self._count, "lag": self._lag}
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Rebuilt through __init__ and then given the state: a compiled (mypyc) class is made
+        # only by its constructor, which needs the taps.
+        return (StreamingFIR, (self.taps, self._lag), self.__getstate__())
+
     def __setstate__(self, state: dict[str, Any]) -> None:
         self._taps_rev = state["taps_rev"]
         self._buf = state["buf"]

@@ -456,8 +456,6 @@ class GroundSpeedSource:
 
     def __init__(self, observer: ObserverSettings, settings: SourceSettings) -> None:
         self.observer = GroundSpeedObserver(observer)
-        # An accelerometer value goes straight to the observer (no call in between).
-        self.on_accel = self.observer.on_accel  # type: ignore[method-assign]
         self.settings = settings
         self._braked = frozenset(settings.braked)
         self._driven = frozenset(settings.driven)

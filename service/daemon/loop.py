@@ -48,6 +48,7 @@ import can
 
 from service.can.encoder import FrameContent
 from service.config import Config
+from service.core import core_build
 from service.core.estimator import VehicleRecord
 from service.core.listeners import Listeners
 from service.daemon.bus import BusManager, BusState
@@ -307,7 +308,7 @@ class Daemon:
             self.events.start()
         _freeze_long_lived_objects()
         self.notifier.ready(self._status_text())
-        log.info("ready: %s", self._status_text())
+        log.info("ready: %s (core: %s)", self._status_text(), core_build())
         try:
             while not self._stop:
                 self._once()
