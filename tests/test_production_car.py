@@ -339,3 +339,23 @@ def test_a_withheld_ratio_still_counts_for_plausibility() -> None:
                           fuse([_ratio("fl", 1.0), _ratio("fr", 1.0)], 0.12, {}), None, 30.0,
                           30.0, 0.4, 0.25, False, cfg, use_main=False)
     assert ok.plausible and ok.friction_class is FrictionClass.NOT_AVAILABLE
+
+
+@pytest.mark.parametrize(("phase", "wheels", "setting"), [
+    ("braking", "braked wheels", "braking.brake_share"),
+    ("traction", "driven wheels", "vehicle.drive"),
+])
+def test_the_spread_problem_names_the_wheels_of_its_phase(phase: str, wheels: str,
+                                                          setting: str) -> None:
+    """Two wheels 43 % apart: the message says which wheels (braked or driven) and which
+    setting shares the force between them."""
+    from service.config import ClassifierConfig
+    from service.core.fusion import SPREAD_PROBLEM, FusedRatio, plausibility_check
+
+    fused = FusedRatio(ratio=1.0, used=("fl", "fr"), outliers=(), spread=math.log(1.43),
+                       n_points=40)
+    found = plausibility_check([], (fused, None), ClassifierConfig(), phase)
+    assert found is not None
+    kind, message = found
+    assert kind == SPREAD_PROBLEM
+    assert message.startswith(f"{wheels} disagree by 43 % in k") and setting in message

@@ -197,15 +197,20 @@ def plausibility_check(
     results: Sequence[ManeuverResult],
     tiers: Sequence[FusedRatio | None],
     cfg: ClassifierConfig,
+    phase: str = "braking",
 ) -> tuple[str, str] | None:
     """(kind, message) of the first implausibility found (kind ``"demand"``, ``"slope"`` or
     ``"spread"``), or ``None``. ``tiers`` are the fused tiers, deepest (main) first: the
-    spread is judged on the first one present."""
+    spread is judged on the first one present. ``phase``: ``"braking"`` (the braked wheels
+    and their brake shares) or ``"traction"`` (the driven wheels, sharing the drive force
+    equally): the message names the wheels and the settings that apply."""
+    traction = phase == "traction"
     top = max((r.demand for r in results), default=0.0)
     if top > cfg.max_plausible_mu:
         return DEMAND_PROBLEM, (
             f"friction demand {top:.2f} is beyond what tyres can give (> {cfg.max_plausible_mu}):"
-            " check estimator.vehicle.mass_kg, braking.brake_share and braking.braked_wheels"
+            + (" check estimator.vehicle.mass_kg and vehicle.drive" if traction else
+               " check estimator.vehicle.mass_kg, braking.brake_share and braking.braked_wheels")
         )
     lo, hi = cfg.plausible_k
     # The deepest tier each wheel reached judges it: a light fit spans half the µ range and
@@ -225,8 +230,9 @@ def plausibility_check(
     # scatter and the axles' differences explain mean the inputs do not fit the car.
     if fused is not None and fused.spread > cfg.max_wheel_spread:
         return SPREAD_PROBLEM, (
-            f"braked wheels disagree by {100.0 * (math.exp(fused.spread) - 1.0):.0f} % in k: "
-            "check the wheel mapping (can.wheels), braking.brake_share and "
+            f"{'driven' if traction else 'braked'} wheels disagree by "
+            f"{100.0 * (math.exp(fused.spread) - 1.0):.0f} % in k: check the wheel mapping "
+            f"(can.wheels), {'vehicle.drive' if traction else 'braking.brake_share'} and "
             "vehicle.static_load_n"
         )
     return None

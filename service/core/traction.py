@@ -261,7 +261,7 @@ class TractionEstimator:
         n_points = {r.wheel: (r.k_cut.n_points if r.k_cut is not None else 0) for r in results}
         fused = fuse(wheel_ratios({r.wheel: r.k_cut for r in stable}, refs),
                      cfg.classifier.outlier_tolerance, n_points)
-        problem = plausibility_check(list(results), (fused, None), cfg.classifier)
+        problem = plausibility_check(list(results), (fused, None), cfg.classifier, "traction")
         speed_ok = fused is None or sigma <= self._max_sigma_ratio * self.mu_cut / (
             k_star * fused.ratio)
         ready = self.reference.reference.n_maneuvers >= MIN_CALIBRATION
