@@ -338,8 +338,8 @@ class TractionConfig(_Model):
     reduced_ratio: Fraction = 0.85
     """k/k*_traction at or below this is REDUCED, if k is also below the braking reference k*
     of the driven wheels (the two references agree). Until three accelerations have
-    calibrated k*_traction, k against the ``calibration_band``'s lower edge times the proven
-    braking k* (``basis`` "traction_provisional")."""
+    calibrated k*_traction, k against the ``calibration_band``'s lower edge times the braking
+    k* (proven by hard brakes or still the factory value; ``basis`` "traction_provisional")."""
     high_ratio: Annotated[float, Field(gt=0, lt=2, allow_inf_nan=False)] | None = None
     """Above this an acceleration says HIGH; ``null`` (default): it never promises HIGH (an
     acceleration proves no high µmax, and its fit spans a narrow µ range)."""

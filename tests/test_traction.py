@@ -173,16 +173,17 @@ def _verdict_of(k_true: float, brakes_proven: bool, traction_k_star: float | Non
 @pytest.mark.parametrize(("k_true", "proven", "verdict", "withheld"), [
     (20.0, True, "reduced", None),      # 0.67 of the braking k*: below 0.85 × 0.95
     (26.0, True, "not_available", "traction reference not calibrated yet"),  # 0.87: not so
-    (20.0, False, "not_available", "traction reference not calibrated yet"),  # factory k*
+    (20.0, False, "reduced", None),     # the factory k* (30) stands in before any hard brake
+    (26.0, False, "not_available", "traction reference not calibrated yet"),
 ])
-def test_a_proven_braking_reference_stands_in_until_the_traction_one_calibrates(
+def test_the_braking_reference_stands_in_until_the_traction_one_calibrates(
         k_true: float, proven: bool, verdict: str, withheld: str | None) -> None:
     est = _verdict_of(k_true, proven).estimate
     assert est.friction_class.name.lower() == verdict and est.withheld == withheld
     assert est.k is not None and est.ratio is not None
-    if proven:  # the ratio is against the reference that stood in, and says so
-        assert est.k_star == pytest.approx(0.95 * 30.0)
-        assert est.ratio == pytest.approx(est.k / est.k_star)
+    # The ratio is against the reference that stood in, and says so.
+    assert est.k_star == pytest.approx(0.95 * 30.0)
+    assert est.ratio == pytest.approx(est.k / est.k_star)
     if verdict == "reduced":
         assert est.basis == "traction_provisional"
 

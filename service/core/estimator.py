@@ -930,9 +930,7 @@ class FrictionEstimator:
                                      and 0.0 <= now - self._high_at <= window)
         k_brake = self.reference.k_star_at(self._maneuver_count) * sum(
             self.factors.factor(w) for w in traction.wheels) / len(traction.wheels)
-        proven = self.reference.reference.source != "factory"
-        out = traction.finish(allowed, self.speed_bridge if self._observed else None,
-                              k_brake, proven)
+        out = traction.finish(allowed, self.speed_bridge if self._observed else None, k_brake)
         est = out.estimate
         if est.friction_class is not FrictionClass.NOT_AVAILABLE or not est.plausible:
             self._last_vehicle = est

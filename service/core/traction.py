@@ -26,10 +26,12 @@ on a dry road the slope at the traction µcut is at least the braking one, so a 
 a dry road's, and the two references must agree (one acceleration's k scatters 10-15 %, and
 the traction reference is calibrated by accelerations alone); above ``high_ratio`` (off by
 default) HIGH; otherwise no verdict. Until three accelerations have calibrated the traction
-reference, the band's lower edge around a braking reference that hard brakes have proven
-stands in for it (``basis`` "traction_provisional", REDUCED only): a drive that meets a
-lubricated road within its first accelerations, or just after a change of tyre, is not
-silent there. The ground speed's uncertainty gates the verdict as for a brake.
+reference, the band's lower edge around the braking reference stands in for it (``basis``
+"traction_provisional", REDUCED only): a drive that meets a lubricated road within its first
+accelerations, or just after a change of tyre, is not silent there. The braking reference
+stands in whether hard brakes have proven it yet or it is still the factory k*, as the
+braking tiers themselves compare against it from the first brake on. The ground speed's
+uncertainty gates the verdict as for a brake.
 
 An acceleration begins as the brake before it ends, while the undriven wheels are not yet
 trusted again: the observer's speed still carries the error it gathered through the brake,
@@ -225,16 +227,16 @@ class TractionEstimator:
         self.bridged += 1
 
     def finish(self, calibration_allowed: bool, bridge: SpeedBridge | None = None,
-               k_brake: float | None = None, brake_proven: bool = False) -> TractionOutcome:
+               k_brake: float | None = None) -> TractionOutcome:
         """The acceleration that just ended: fuse, classify, then let it calibrate.
 
         ``bridge``: the observer's latest bridge; when it spans the acceleration's start, the
         points are formed again with the speed it corrects first (module docstring).
         ``k_brake``: the braking reference k* of the driven wheels, µ per unit slip: the
         ``calibration_band`` around it decides which accelerations calibrate, a REDUCED must
-        also lie below it, and once hard brakes have proven it (``brake_proven``) it stands in
-        for the traction reference until that has calibrated (module docstring). ``None``:
-        every acceleration may calibrate, and no verdict before the traction reference's."""
+        also lie below it, and it stands in for the traction reference until that has
+        calibrated (module docstring). ``None``: every acceleration may calibrate, and no
+        verdict before the traction reference's."""
         cfg = self.config
         t = cfg.traction
         band_low, band_high = t.calibration_band
@@ -272,7 +274,7 @@ class TractionEstimator:
         low = cfg.classifier.low_ratio
         unconfirmed = False
         if (problem is None and fused is not None and speed_ok and not ready
-                and brake_proven and k_brake is not None):
+                and k_brake is not None):
             # Until three accelerations have calibrated it, the band's lower edge around the
             # proven braking reference stands in (the lowest k a dry road's acceleration has).
             k_star = band_low * k_brake
