@@ -5,7 +5,6 @@ always gives the same filter taps and the same calibration.
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 import ssl
 from collections.abc import Sequence
@@ -17,6 +16,7 @@ from service.config import Config
 from service.core.estimator import FrictionEstimator
 from service.core.ofd import OFDDesign
 from service.errors import ConfigError, InputDataError
+from service.extras import missing_extra
 from service.io.config_file import resolve_path
 from service.io.paths import file_identity
 from service.io.state_file import LoadResult, LoadStatus, load_state
@@ -182,9 +182,9 @@ def check_mqtt(config: Config, config_path: Path | None = None) -> MqttFiles | N
     if m is None:
         return None
     where = str(config_path) if config_path is not None else "config"
-    if importlib.util.find_spec("paho") is None:
-        raise ConfigError([f"{where}: mqtt: needs the fleet extra (paho-mqtt): pip install "
-                           "'roadfriction[fleet]'"])
+    missing = missing_extra("mqtt", "paho")
+    if missing is not None:
+        raise ConfigError([f"{where}: {missing}"])
     tls = None
     if m.tls is not None:
         ca = resolve_path(config_path, m.tls.ca_file)

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from service.errors import InputDataError, ServiceUnavailableError, UsageError
+from service.extras import require_extra
 from service.fleet.manifest import vehicle_name_ok
 
 FLUSH_EVERY = 50
@@ -129,13 +130,10 @@ class _Collector:
 
 def run(args: argparse.Namespace) -> int:
     """Subscribe and collect until told to stop."""
-    try:
-        import paho.mqtt.client as mqtt
-        import pyarrow  # noqa: F401  (said before connecting)
-        from paho.mqtt.enums import CallbackAPIVersion
-    except ImportError:
-        raise UsageError("collect needs the fleet extra: pip install 'roadfriction[fleet]'"
-                         ) from None
+    require_extra("collect", "paho", "pyarrow")  # said before connecting
+    import paho.mqtt.client as mqtt
+    from paho.mqtt.enums import CallbackAPIVersion
+
     from service.io.paths import prepare_output_directory
 
     prepare_output_directory(args.out, "--out")

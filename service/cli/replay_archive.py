@@ -23,6 +23,7 @@ from typing import Any
 
 from service.cli.progress import Progress
 from service.errors import UsageError
+from service.extras import require_extra
 from service.fleet.archive import VehicleResult, run_archive
 from service.fleet.manifest import read_manifest
 from service.io.events_parquet import write_vehicle
@@ -87,8 +88,4 @@ def run_archive_command(args: argparse.Namespace) -> int:
 
 def write_vehicle_check() -> None:
     """The fleet extra is there (pyarrow): said before any vehicle is replayed."""
-    try:
-        import pyarrow  # noqa: F401
-    except ImportError:
-        raise UsageError("--manifest needs the fleet extra: pip install 'roadfriction[fleet]'"
-                         ) from None
+    require_extra("--manifest", "pyarrow")

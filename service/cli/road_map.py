@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from service.errors import EX_NOINPUT, InputDataError, OutputError, UsageError
+from service.extras import require_extra
 
 MAX_JSONL_BYTES = 1024 * 1024 * 1024
 
@@ -76,11 +77,7 @@ def read_any_events(path: Path) -> list[dict[str, Any]]:
 
 def run(args: argparse.Namespace) -> int:
     """Aggregate and write the map."""
-    try:
-        import h3  # noqa: F401
-    except ImportError:
-        raise UsageError("map needs the fleet extra: pip install 'roadfriction[fleet]'"
-                         ) from None
+    require_extra("map", "h3")
     from service.fleet.road_map import aggregate, geojson
     from service.io.paths import prepare_output_directory
 

@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from service.errors import RoadFrictionError, ServiceUnavailableError, UsageError
+from service.errors import RoadFrictionError, ServiceUnavailableError
+from service.extras import require_extra
 from service.fleet.manifest import VehicleLogs
 from service.fleet.position import Fix, PositionTrack
 from service.io.can_log import LogFormatError, read_log
@@ -147,12 +148,10 @@ def _local(vehicles: Sequence[VehicleLogs], jobs: int) -> Iterator[VehicleResult
 
 
 def _dask(vehicles: Sequence[VehicleLogs], scheduler: Any) -> Iterator[VehicleResult]:
-    try:
-        from distributed import Client
-        from distributed import as_completed as dask_completed
-    except ImportError:
-        raise UsageError("--scheduler needs the fleet extra: pip install 'roadfriction[fleet]'"
-                         ) from None
+    require_extra("--scheduler", "distributed")
+    from distributed import Client
+    from distributed import as_completed as dask_completed
+
     if isinstance(scheduler, str):
         try:
             client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)

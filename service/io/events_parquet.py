@@ -23,19 +23,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from service.errors import OutputError, UsageError
+from service.errors import OutputError
+from service.extras import require_extra
 
 ARCHIVE_FILE = "archive.parquet"
 SUMMARY_FILE = "_summary.json"
 
 
 def _pa() -> Any:
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError:
-        raise UsageError("the events dataset needs the fleet extra: "
-                         "pip install 'roadfriction[fleet]'") from None
+    require_extra("the events dataset", "pyarrow")
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     return pa, pq
 
 
