@@ -16,6 +16,7 @@ Python headers on the build machine (Debian: ``gcc python3-dev``)::
 from __future__ import annotations
 
 import os
+import sys
 
 from setuptools import setup
 
@@ -49,6 +50,10 @@ def _ext_modules() -> list[object]:
         return []
     if flag not in ("1", "true", "yes"):
         raise SystemExit(f"ROADFRICTION_COMPILE={flag!r}: expected 1 (compile) or 0 (pure Python)")
+    if "editable_wheel" in sys.argv:  # pip install -e: setuptools' PEP 660 command
+        raise SystemExit("ROADFRICTION_COMPILE=1 is for a regular install: an editable one would "
+                         "put the compiled modules beside the sources, where they shadow every "
+                         "later edit of them")
     try:
         from mypyc.build import mypycify
     except ImportError as exc:  # pragma: no cover - the build requirements include mypy

@@ -144,3 +144,15 @@ def test_a_bad_compile_flag_is_refused() -> None:
                        capture_output=True, text=True, check=False)
     assert r.returncode != 0
     assert "ROADFRICTION_COMPILE='maybe': expected 1 (compile) or 0 (pure Python)" in r.stderr
+
+
+def test_an_editable_compiled_install_is_refused() -> None:
+    """``pip install -e`` runs setuptools' ``editable_wheel``: compiled modules would land beside
+    the sources and shadow every later edit, so the build says so instead (before any file is
+    written)."""
+    env = dict(os.environ, ROADFRICTION_COMPILE="1")
+    r = subprocess.run([sys.executable, "setup.py", "editable_wheel"], cwd=REPO, env=env,
+                       capture_output=True, text=True, check=False)
+    assert r.returncode != 0
+    assert "ROADFRICTION_COMPILE=1 is for a regular install" in r.stderr
+    assert not list((REPO / "service").rglob("*.so"))
