@@ -59,11 +59,9 @@ def _ext_modules() -> list[object]:
     except ImportError as exc:  # pragma: no cover - the build requirements include mypy
         raise SystemExit(f"ROADFRICTION_COMPILE=1 needs mypy (mypyc) at build time: {exc}") from exc
     # The build environment holds mypy and setuptools only: the project's own mypy settings
-    # (pydantic's plugin, strict) are for the checked tree, not for this compile, and the
-    # imported libraries (numpy, pydantic, cantools) are typed Any here, as mypyc treats
-    # non-native types anyway.
-    # Modules outside the list are read for their types only (errors there are the checked
-    # tree's business: `mypy` with the project's settings).
+    # (pydantic's plugin, strict) are for the checked tree, not for this compile; the imported
+    # libraries (numpy, pydantic, cantools) are typed Any here, as mypyc treats non-native types
+    # anyway, and modules outside the list are read for their types only.
     options = [f"--config-file={os.devnull}", "--ignore-missing-imports", "--python-version=3.11",
                "--follow-imports=silent"]
     return list(mypycify([*options, *COMPILED_MODULES], opt_level="3"))

@@ -276,7 +276,8 @@ class TractionEstimator:
         if (problem is None and fused is not None and speed_ok and not ready
                 and k_brake is not None):
             # Until three accelerations have calibrated it, the band's lower edge around the
-            # proven braking reference stands in (the lowest k a dry road's acceleration has).
+            # braking reference (proven or factory) stands in (the lowest k a dry road's
+            # acceleration has).
             k_star = band_low * k_brake
             ratio = k / k_star if k is not None else None
             basis = Basis.TRACTION_PROVISIONAL
